@@ -192,11 +192,8 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
             else RecordingWriter(tmp / f"rec-{tag}", {"subject": "bench"}),
             **extra,
         )
-        # Wait for the first frame so the run measures streaming, not start-up.
-        t_end = time.monotonic() + 15
-        while loop.safety.stream_counts()[emg.name]["samples"] == 0 and time.monotonic() < t_end:
-            loop.tick(time.monotonic())
-            time.sleep(0.001)
+        # Wait for the first samples so the run measures streaming, not start-up.
+        wait_for_samples((emg, ang), timeout=15.0)
         if strategy.startswith("fifo"):
             # Priority for the loop thread only; the recorder thread keeps normal priority.
             done = set_realtime_priority(10)
@@ -218,6 +215,25 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
     except (ValueError, KeyError):
         result["replay_late_max_ms"] = math.nan
     return result
+
+
+def wait_for_samples(sources, timeout: float) -> bool:
+    """Pull (and drop) until every source has delivered a sample; returns whether they did.
+
+    Not ``loop.tick()``: ticks before the run would queue the frames that piled up while the
+    loop was built and estimate from them, and an estimate older than the assistance's input-age
+    limit (50 ms) latches STALE_INPUT before the run starts. ``RealtimeLoop.run`` drops what
+    arrives meanwhile (``discard_backlog``).
+    """
+    waiting = set(range(len(sources)))
+    t_end = time.monotonic() + timeout
+    while waiting and time.monotonic() < t_end:
+        for i in list(waiting):
+            _, ts = sources[i].pull()
+            if ts.shape[0]:
+                waiting.discard(i)
+        time.sleep(0.001)
+    return not waiting
 
 
 def fmt(x: float, nd: int = 1) -> str:

@@ -138,13 +138,9 @@ def one_run(strategy: str, seconds: float, warm_up: bool) -> None:
             w(loop, "_run_model", "model (+ matching)")
             w(loop, "warm_up", "WARM-UP (before)")
             timers.wrap_tick(loop)
-            t_end = time.monotonic() + 15
-            while loop.safety.stream_counts()[emg.name]["samples"] == 0:
-                if time.monotonic() > t_end:
-                    print("no sample from the replay")
-                    return
-                loop.tick(time.monotonic())
-                time.sleep(0.001)
+            if not bench.wait_for_samples((emg, ang), timeout=15.0):
+                print("no sample from the replay")
+                return
             timers.clear()
             if not set_realtime_priority(10):
                 print("SCHED_FIFO refused: run as root or with CAP_SYS_NICE")

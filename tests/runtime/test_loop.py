@@ -253,3 +253,33 @@ def test_backlog_dropped_after_ticks_is_not_a_gap():
     report = loop.run(duration=0.5)
     assert report.discarded_at_start > 0
     assert report.faults == ()
+
+
+def test_frames_queued_by_ticks_before_run_are_dropped_with_their_estimate():
+    # Ticks before run() (a caller waiting for the streams) queue frames and make estimates;
+    # when run() starts 0.2 s later, both are as old as the dropped samples. Estimated then,
+    # the first command would come from a 0.2 s old input (the assistance refuses > 50 ms).
+    clock = FakeClock(T0)
+    t, e, a = synthetic_gait(T0, 2.0)
+    assistance = RatioAssistance(DOF_NAMES)
+    loop = RealtimeLoop(
+        emg_source=ScriptedSource("emg", EMG_NAMES, 100.0, t, e, clock, delay=0.020),
+        angle_source=ScriptedSource("ang", ANGLE_NAMES, 100.0, t, a, clock, delay=0.0005),
+        emg_stage=PassThrough(EMG_NAMES),
+        model=default_model(),
+        assistance=assistance,
+        clock=clock,
+    )
+    loop.safety.arm(T0)
+    for k in range(60):
+        clock.t = T0 + k * 1e-3
+        loop.tick(clock.t)
+    assert loop.model_updates > 0  # an estimate exists before the run
+    assert loop._ang_write > loop._ang_read  # and frames wait for their EMG
+    n_before = len(assistance.ages)
+    clock.t = T0 + 0.26
+    report = loop.run(duration=0.5)
+    assert report.faults == ()
+    ages = np.array(assistance.ages[n_before:])
+    assert ages.max() < 0.035  # EMG 20 ms late + one frame period + a tick
+    assert report.discarded_at_start >= 20

@@ -836,6 +836,13 @@ class RealtimeLoop:
                     if ts.shape[0] == 0:
                         break
                     discarded += int(ts.shape[0])
+            # Frames already queued by ticks before the run, and an estimate made from them,
+            # are as old as the dropped samples: estimated now, they would be refused as stale.
+            discarded += self._ang_write - self._ang_read
+            self._ang_read = self._ang_write
+            if self._have_estimate:
+                self._have_estimate = False
+                self._biological[:] = 0.0
             if discarded:
                 log.info("dropped %d samples that arrived before the loop started", discarded)
         # The gap left by dropped samples is not a loss in the streams; the watchdog counts
