@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.signal import freqz
 
-from nmbc.control.controller import TorqueController, design_gains, simulate
+from nmbc.control.controller import TorqueController, closed_loop_tick, design_gains, simulate
 from nmbc.control.sea import SeaPlant
 from nmbc.errors import ConfigError
 from reference.control_reference import ControllerReference, simulate_reference
@@ -120,6 +120,28 @@ def test_one_tick_api_equals_batch(design, plant) -> None:
         u = ctl.step(r, sea.measure())
         sea.advance(u, q)
     np.testing.assert_allclose(spring, batch.spring_torque, rtol=0, atol=1e-12)
+
+
+def test_closed_loop_tick_equals_step_then_advance(design, plant) -> None:
+    """One compiled call per tick (the runtime's simulated actuator) = the batch simulator,
+    and = ``step`` + ``advance`` through a fault."""
+    ref, ang = gait_like(800, seed=7)
+    batch = simulate(design, plant, ref, ang)
+    nxt = np.append(ang[1:], ang[-1])
+    ctl, sea = TorqueController(design), SeaPlant(plant, joint_angle=ang[0])
+    measured = [closed_loop_tick(ctl, sea, r, q) for r, q in zip(ref, nxt, strict=True)]
+    # The value returned is the next tick's measurement.
+    np.testing.assert_allclose(measured[:-1], batch.measured_torque[1:], rtol=0, atol=1e-12)
+
+    ref[500] = math.nan  # a fault latches the motor command to zero, the same way
+    fused_ctl, fused_sea = TorqueController(design), SeaPlant(plant, joint_angle=ang[0])
+    ctl, sea = TorqueController(design), SeaPlant(plant, joint_angle=ang[0])
+    for r, q in zip(ref, nxt, strict=True):
+        fused = closed_loop_tick(fused_ctl, fused_sea, r, q)
+        sea.advance(ctl.step(r, sea.measure()), q)
+        assert fused == sea.measure()
+    assert fused_ctl.fault == ctl.fault != 0
+    assert fused_sea.state == sea.state
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf])

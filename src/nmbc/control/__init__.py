@@ -25,6 +25,7 @@ from nmbc.control.controller import (
     ControllerDesign,
     SimulationResult,
     TorqueController,
+    closed_loop_tick,
     design_gains,
     simulate,
 )
@@ -46,6 +47,7 @@ __all__ = [
     "SimulationResult",
     "TorqueController",
     "check_passivity",
+    "closed_loop_tick",
     "default_config_path",
     "design_controller",
     "design_gains",

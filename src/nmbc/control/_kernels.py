@@ -257,6 +257,28 @@ def _plant_tick(pp, ad, bd, cbar, dbar, x, command, joint_speed, out3):
 
 # ---- closed loop -----------------------------------------------------------------------------
 @jit
+def _closed_loop_tick(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_speed, out3):
+    """One tick of the device: measure, control, queue the command, advance the plant.
+
+    The sequence of ``TorqueController.step(reference, SeaPlant.measure())`` then
+    ``SeaPlant.advance`` (the same kernels, in one call). Returns the spring torque measured
+    after the tick (N·m); ``out3`` as in :func:`_plant_tick`.
+    """
+    y = _measure(pp, x)
+    u = _controller_step(cp, cs, reference, y)
+    nd = pending.shape[0]
+    if nd > 0:
+        applied = pending[0]
+        for j in range(nd - 1):
+            pending[j] = pending[j + 1]
+        pending[nd - 1] = u
+    else:
+        applied = u
+    _plant_tick(pp, ad, bd, cbar, dbar, x, applied, joint_speed, out3)
+    return _measure(pp, x)
+
+
+@jit
 def _simulate(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_angle, out):
     """Run controller and plant together for ``reference.shape[0]`` ticks.
 

@@ -31,7 +31,7 @@ from scipy.signal import bilinear
 
 from nmbc.control import _kernels as kern
 from nmbc.control.config import ControlConfig
-from nmbc.control.sea import SeaParams, discretize
+from nmbc.control.sea import SeaParams, SeaPlant, discretize
 from nmbc.errors import ConfigError
 
 __all__ = [
@@ -281,6 +281,30 @@ class TorqueController:
             inner_reference=float(self._s[kern.CS_U]),
             raw=tuple(self._s.tolist()),
         )
+
+
+def closed_loop_tick(
+    controller: TorqueController, plant: SeaPlant, reference: float, joint_angle: float
+) -> float:
+    """One 1 kHz tick of the device with a simulated actuator, in one compiled call.
+
+    Measures the spring torque, computes the motor command for ``reference`` (N·m), queues it
+    and advances ``plant`` one tick while the joint moves to ``joint_angle`` (rad): the same
+    arithmetic as ``controller.step(reference, plant.measure())`` followed by
+    ``plant.advance(motor, joint_angle)``, without their per-call overhead (the runtime does
+    this every tick). Returns the spring torque measured after the tick (N·m).
+    """
+    before = controller._s[kern.CS_FAULT]
+    d = plant._disc
+    v = (float(joint_angle) - plant._theta) * plant.params.sample_rate
+    measured = kern._closed_loop_tick(
+        controller._p, controller._s, plant._pp, d.ad, d.bd, d.cbar, d.dbar,
+        plant._x, plant._pending, float(reference), v, plant._out,
+    )  # fmt: skip
+    plant._theta = float(joint_angle)
+    if before == 0 and controller._s[kern.CS_FAULT] != 0:
+        log.warning("torque controller fault %d: motor command latched to 0", controller.fault)
+    return float(measured)
 
 
 @dataclass(frozen=True)

@@ -267,10 +267,17 @@ class SimulatedActuator:
     jump from zero at the first tick.
     """
 
-    def __init__(self, dof_names: Sequence[str], controllers: list[Any], make_plant: Any) -> None:
+    def __init__(
+        self,
+        dof_names: Sequence[str],
+        controllers: list[Any],
+        make_plant: Any,
+        closed_loop_tick: Any,
+    ) -> None:
         self.dof_names = tuple(dof_names)
         self._controllers = controllers
         self._make_plant = make_plant
+        self._tick = closed_loop_tick  # nmbc.control.closed_loop_tick: one compiled call
         self._plants = [make_plant(0.0) for _ in self.dof_names]
         n = len(self.dof_names)
         # Plain floats, not arrays: for one or two sides each numpy call costs more than the
@@ -330,10 +337,9 @@ class SimulatedActuator:
         """One tick: command (N·m) and the newest ankle angles (rad) in, measured spring
         torque (N·m) out."""
         pos = self._load_position(angles)
+        tick = self._tick
         for i, (ctl, plant) in enumerate(zip(self._controllers, self._plants, strict=True)):
-            motor = ctl.step(float(command[i]), plant.measure())
-            plant.advance(motor, pos[i])
-            self._out[i] = plant.measure()
+            self._out[i] = tick(ctl, plant, float(command[i]), pos[i])
         return self._out
 
 
@@ -359,11 +365,14 @@ def build_actuator(
     controller_cls = _attr(control, "TorqueController", "the torque controller")
     plant_cls = _attr(control, "SeaPlant", "the SEA plant")
     params = _attr(control, "SeaParams", "the SEA parameters").from_config(cfg)
+    tick = _attr(control, "closed_loop_tick", "one tick of controller and actuator")
     controllers = [controller_cls(design) for _ in dof_names]
-    actuator = SimulatedActuator(dof_names, controllers, lambda q: plant_cls(params, joint_angle=q))
+    actuator = SimulatedActuator(
+        dof_names, controllers, lambda q: plant_cls(params, joint_angle=q), tick
+    )
     # Compile controller and plant kernels now, on a throwaway pair.
     spare = SimulatedActuator(
-        dof_names, [controller_cls(design) for _ in dof_names], actuator._make_plant
+        dof_names, [controller_cls(design) for _ in dof_names], actuator._make_plant, tick
     )
     spare.step(np.zeros(len(dof_names)), np.zeros(len(dof_names)), period)
     actuator._spare = spare
