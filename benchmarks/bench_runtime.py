@@ -5,7 +5,9 @@ Run: ``python benchmarks/bench_runtime.py [--quick] [--seconds S] [--repeats N]`
 A separate process replays walk36 over loopback LSL (``nmbc replay``, as in a lab: the streams
 come from another program); this process runs the 1 kHz loop on those streams with recording on,
 for several sleep/GC/priority strategies, and prints missed deadlines, tick and model compute
-(p50/p99) and latency from the sample's time stamp to the command (p50/p99). Then it replays
+(p50/p99) and latency from the sample's time stamp to the command (p50/p99), each run with the
+platform floor measured in the 2 s before it (a SCHED_FIFO thread that does nothing but keep a
+1 kHz grid: the deadlines this machine lets nobody meet at that moment). Then it replays
 20 s of walk36 into the loop and compares the online torque with the offline computation after
 time alignment, and measures what ``kill -9`` loses from a recording.
 
@@ -149,7 +151,7 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
     dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle"))
     extra = {}
     assistance = Ratio(dofs, 0.3)
-    if strategy == "fifo+act":
+    if strategy in ("fifo+act", "compiled"):
         # Built before the streams are opened, as nmbc run does (the controller design takes
         # seconds; samples would pile up meanwhile).
         from nmbc.runtime import components
@@ -172,7 +174,9 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
         )
         spin = 0.0 if strategy in ("sleep", "sleep-gc") else 100e-6
         cfg = LoopConfig(
-            gc_freeze=strategy != "sleep", switch_interval_s=None if strategy == "sleep" else 1e-4
+            gc_freeze=strategy != "sleep",
+            switch_interval_s=None if strategy == "sleep" else 1e-4,
+            command_path="compiled" if strategy == "compiled" else "python",
         )
         if extra:
             extra["actuator_sink"] = open_sink(f"bench-act-{tag}", dofs, nominal_rate=1000.0)
@@ -194,13 +198,13 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
         )
         # Wait for the first samples so the run measures streaming, not start-up.
         wait_for_samples((emg, ang), timeout=15.0)
-        if strategy.startswith("fifo"):
+        if strategy.startswith("fifo") or strategy == "compiled":
             # Priority for the loop thread only; the recorder thread keeps normal priority.
             done = set_realtime_priority(10)
             if not done:
                 return {"skipped": "SCHED_FIFO refused"}
         rep = loop.run(duration=seconds)
-        if strategy.startswith("fifo"):
+        if strategy.startswith("fifo") or strategy == "compiled":
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         result = rep.to_dict()
     finally:
@@ -246,6 +250,7 @@ STRATEGIES = [
     ("spin", "sleep + 100 µs spin, GC frozen"),
     ("fifo", "spin + GC frozen + SCHED_FIFO"),
     ("fifo+act", "as fifo + assistance + sim. SEA"),
+    ("compiled", "fifo+act, compiled command path"),
 ]
 
 
@@ -276,10 +281,13 @@ def bench_timing(seconds: float, repeats: int) -> None:
                 # A fresh model per run: one run's end state must not meet the next run's first
                 # frame (that input jump trips estimate_jump, as it should).
                 model, _, _ = load_model()
+                # The machine's own misses just before each run: the loop cannot do better.
+                floor = platform_floor(2.0)
                 r = one_run(model, seconds, key, Path(d))
                 if "skipped" in r:
                     skipped.add(key)
                 else:
+                    r["floor"] = floor
                     rows[key].append(r)
     for key, label in STRATEGIES:
         runs = rows[key]
@@ -306,28 +314,40 @@ def bench_timing(seconds: float, repeats: int) -> None:
         missed = ", ".join(f"{r['missed_percent']:.2f}" for r in runs)
         late = ", ".join(f"{r['replay_late_max_ms']:.1f}" for r in runs)
         print(f"{'':34s} (missed % per run: {missed}; replay's latest push, ms: {late})")
+        floors = [r["floor"] for r in runs if r.get("floor")]
+        if floors:
+            fl = ", ".join(f"{f['missed_percent']:.2f}" for f in floors)
+            st = ", ".join(f"{f['steal_ms']:.0f}" for f in floors)
+            print(
+                f"{'':34s} (platform floor in the 2 s before each run, missed %: {fl}; "
+                f"hypervisor steal, ms: {st})"
+            )
         faults = sum(len(r["faults"]) for r in runs)
         if faults:
             causes = sorted({f["cause"] for r in runs for f in r["faults"]})
             print(f"{'':34s} ({faults} fault(s) in these runs: {', '.join(causes)})")
 
 
-def bench_platform_floor(seconds: float = 5.0) -> None:
-    """What the machine allows: a SCHED_FIFO thread that only sleeps and spins to a 1 kHz grid."""
+def _steal_jiffies() -> int:
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8])  # jiffies (10 ms) the hypervisor took
 
-    def steal() -> int:
-        with open("/proc/stat") as f:
-            return int(f.readline().split()[8])  # jiffies (10 ms) the hypervisor took
 
+def platform_floor(seconds: float) -> dict | None:
+    """A SCHED_FIFO thread that only sleeps and spins to a 1 kHz grid: its late wake-ups.
+
+    Returns ``missed_percent`` (wake-ups more than a period late: deadlines no loop could
+    meet), ``max_ms`` and ``steal_ms`` (time the hypervisor took), or ``None`` when
+    SCHED_FIFO is refused. Counted like the loop: after a stall the grid is caught up, so a
+    5 ms stall is about 5 late slots.
+    """
     if not set_realtime_priority(10):
-        print("\n== platform floor: skipped (SCHED_FIFO refused)")
-        return
+        return None
     try:
-        s0 = steal()
+        s0 = _steal_jiffies()
         late = []
         t_next = time.monotonic()
         t_end = t_next + seconds
-        n = 0
         while t_next < t_end:
             t_next += 0.001
             rest = t_next - time.monotonic() - 100e-6
@@ -336,16 +356,30 @@ def bench_platform_floor(seconds: float = 5.0) -> None:
             while time.monotonic() < t_next:
                 pass
             late.append(time.monotonic() - t_next)
-            n += 1
-        stolen = steal() - s0
+        stolen = _steal_jiffies() - s0
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     lat = np.array(late)
+    return {
+        "missed_percent": 100.0 * float((lat > 1e-3).mean()),
+        "late_half_ms": int((lat > 5e-4).sum()),
+        "n": int(lat.size),
+        "max_ms": float(lat.max() * 1e3),
+        "steal_ms": 10.0 * stolen,
+    }
+
+
+def bench_platform_floor(seconds: float = 5.0) -> None:
+    """What the machine allows: a SCHED_FIFO thread that only sleeps and spins to a 1 kHz grid."""
+    f = platform_floor(seconds)
+    if f is None:
+        print("\n== platform floor: skipped (SCHED_FIFO refused)")
+        return
     print(f"\n== platform floor: {seconds:g} s of a SCHED_FIFO thread sleeping + spinning at 1 kHz")
     print(
-        f"   late > 0.5 ms: {(lat > 5e-4).sum()}, > 1 ms (a missed deadline): {(lat > 1e-3).sum()}"
-        f" of {n} ({100 * (lat > 1e-3).mean():.2f} %); max {lat.max() * 1e3:.2f} ms; "
-        f"hypervisor steal {stolen * 10} ms"
+        f"   late > 0.5 ms: {f['late_half_ms']}, > 1 ms (a missed deadline): "
+        f"{f['missed_percent']:.2f} % of {f['n']}; max {f['max_ms']:.2f} ms; "
+        f"hypervisor steal {f['steal_ms']:.0f} ms"
     )
 
 

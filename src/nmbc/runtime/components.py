@@ -195,6 +195,18 @@ class _AssistanceAdapter:
             self._spare_out[i] = side.step(0.0, 0.0)
         any(side.fault for side in self._spare_sides)
 
+    def compiled_parts(self) -> tuple[np.ndarray, np.ndarray, Any]:
+        """The sides' packed parameters and states as rows (copies), for the compiled command
+        path (``LoopConfig.command_path``), and a function that copies the states back."""
+        params = np.vstack([side._p for side in self._sides])
+        states = np.vstack([side._s for side in self._sides])
+
+        def write_back() -> None:
+            for side, row in zip(self._sides, states, strict=True):
+                side._s[:] = row
+
+        return params, states, write_back
+
     def step(self, biological: np.ndarray, age: float) -> np.ndarray:
         out = self._out
         for i, side in enumerate(self._sides):
@@ -332,6 +344,62 @@ class SimulatedActuator:
             pos[:] = target
             self._remaining = 0
         return pos
+
+    def compiled_parts(self) -> dict[str, Any]:
+        """Controllers', plants' and interpolation state as stacked arrays (copies) for the
+        compiled command path (``LoopConfig.command_path``), with ``write_back`` to copy the
+        state back into this object after the run."""
+        ctl, plants = self._controllers, self._plants
+        n = len(self.dof_names)
+        rates = {float(p.params.sample_rate) for p in plants}
+        if len(rates) != 1:
+            raise ConfigError(f"the simulated actuators run at different rates: {sorted(rates)}")
+        parts: dict[str, Any] = {
+            "c_p": np.vstack([c._p for c in ctl]),
+            "c_s": np.vstack([c._s for c in ctl]),
+            "p_pp": np.vstack([p._pp for p in plants]),
+            "p_ad": np.stack([p._disc.ad for p in plants]).astype(float),
+            "p_bd": np.stack([p._disc.bd for p in plants]).astype(float),
+            "p_cbar": np.stack([p._disc.cbar for p in plants]).astype(float),
+            "p_dbar": np.stack([p._disc.dbar for p in plants]).astype(float),
+            "p_x": np.vstack([p._x for p in plants]),
+            "p_pending": np.vstack([p._pending for p in plants]).reshape(n, -1).copy(),
+            "p_out": np.vstack([p._out for p in plants]),
+            "p_theta": np.array([p._theta for p in plants], dtype=float),
+            "fs": rates.pop(),
+            "q0": np.array(self._q0 if self._q0 is not None else [0.0] * n, dtype=float),
+            "rel": np.array(self._rel, dtype=float),
+            "target": np.array(self._target, dtype=float),
+            "pos": np.array(self._pos, dtype=float),
+            "inc": np.array(self._inc, dtype=float),
+            "intervals": self._intervals.astype(float).copy(),
+            "ai": np.array(
+                [self._q0 is not None, self._remaining, self._since_frame, self._n_intervals],
+                dtype=np.int64,
+            ),
+            "act_out": self._out.astype(float).copy(),
+        }
+
+        def write_back() -> None:
+            for k, (c, p) in enumerate(zip(ctl, plants, strict=True)):
+                c._s[:] = parts["c_s"][k]
+                p._x[:] = parts["p_x"][k]
+                p._pending[:] = parts["p_pending"][k]
+                p._out[:] = parts["p_out"][k]
+                p._theta = float(parts["p_theta"][k])
+            ai = parts["ai"]
+            if ai[0]:
+                self._q0 = [float(v) for v in parts["q0"]]
+            self._rel = [float(v) for v in parts["rel"]]
+            self._target = [float(v) for v in parts["target"]]
+            self._pos = [float(v) for v in parts["pos"]]
+            self._inc = [float(v) for v in parts["inc"]]
+            self._intervals[:] = parts["intervals"]
+            self._remaining, self._since_frame, self._n_intervals = (int(v) for v in ai[1:])
+            self._out[:] = parts["act_out"]
+
+        parts["write_back"] = write_back
+        return parts
 
     def step(self, command: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
         """One tick: command (N·m) and the newest ankle angles (rad) in, measured spring

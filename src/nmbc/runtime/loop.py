@@ -29,6 +29,7 @@ import contextlib
 import gc
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -41,7 +42,7 @@ import numpy as np
 
 from nmbc.errors import ConfigError
 from nmbc.runtime import _kernels
-from nmbc.runtime.clock import MonotonicClock, helper_threads_realtime
+from nmbc.runtime.clock import MonotonicClock, helper_threads_realtime, set_timer_slack
 from nmbc.runtime.protocols import (
     Actuator,
     Assistance,
@@ -98,6 +99,15 @@ class LoopConfig:
         the deadline; at most half a period is used). After a sleep the machine's caches and
         TLB no longer hold the loop's code: on the shared VM the first call of a 0.6 µs
         function then took 20-30 µs.
+    command_path
+        ``"python"``: each tick runs in this thread (:meth:`RealtimeLoop.tick`). ``"compiled"``:
+        the command part of every tick (assistance, guard, command outlet, simulated actuator)
+        runs in compiled code without the GIL in a thread of its own
+        (:mod:`nmbc.runtime._command`), while this thread runs the input part (pulls, checks,
+        EMG stage, model, watchdog, recording) every period. Needs the control stage's
+        assistance and simulated actuator (``components.build_assistance`` /
+        ``build_actuator``), LSL outlets (or none) and the real clock; the arithmetic is the
+        same.
     """
 
     rate_hz: float = 1000.0
@@ -110,8 +120,13 @@ class LoopConfig:
     status_interval_s: float = 0.25
     discard_backlog: bool = True
     warm_up_s: float = 300e-6
+    command_path: str = "python"
 
     def __post_init__(self) -> None:
+        if self.command_path not in ("python", "compiled"):
+            raise ConfigError(
+                f"command_path must be 'python' or 'compiled', got {self.command_path!r}"
+            )
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ConfigError(f"rate_hz must be a positive number, got {self.rate_hz}")
         if self.model_rate_hz is not None and not (
@@ -406,6 +421,8 @@ class RealtimeLoop:
         self.status: LoopStatus | None = None
         self.last_reset: tuple[float, bool, str] | None = None
         self._warmers = self._collect_warmers()
+        if self.config.command_path == "compiled":
+            self._compile_command_path()
         if self.config.gc_freeze:
             gc.collect()  # now, before the run, rather than when run() starts
 
@@ -520,7 +537,18 @@ class RealtimeLoop:
 
     # ------------------------------------------------------------------- tick
     def tick(self, now: float) -> None:
-        """One tick of work at time ``now`` (public so tests can drive it without run())."""
+        """One tick of work at time ``now`` (public so tests can drive it without run()).
+
+        The input part (:meth:`tick_inputs`: pulls, checks, EMG stage, model) then the command
+        part (:meth:`tick_command`: watchdog, assistance, guard, outlets, actuator).
+        """
+        self.tick_command(now, self.tick_inputs(now))
+
+    def tick_inputs(self, now: float) -> float | None:
+        """Pull, check and record the inputs, run the EMG stage and the model.
+
+        Returns the newest input time stamp used by an estimate made now (``None``: none).
+        """
         safety = self.safety
         # 1. EMG in, EMG stage.
         vals, ts = self.emg_source.pull()
@@ -565,7 +593,15 @@ class RealtimeLoop:
                     self._ang_arrival[w] = now
                     self._ang_write += 1
         # 3. Model.
-        newest_input = self._run_model(now)
+        return self._run_model(now)
+
+    def tick_command(self, now: float, newest_input: float | None = None) -> None:
+        """Resets, watchdog, assistance, guard, command and actuator: the 1 kHz part.
+
+        ``newest_input``: the newest input time stamp of an estimate made since the last
+        command (for the latency), or ``None``.
+        """
+        safety = self.safety
         # 4. Reset requests, then the command.
         if self._reset_requested:
             self._reset_requested = False
@@ -828,26 +864,9 @@ class RealtimeLoop:
         ramp_limit = self.safety_config.limit_nm / self.safety_config.rate_limit_nm_s + 0.1
         stop_time: float | None = None
         ramp_down = 0.0
-        discarded = 0
-        if cfg.discard_backlog:
-            for src in (self.emg_source, self.angle_source):
-                for _ in range(10000):
-                    _, ts = src.pull()
-                    if ts.shape[0] == 0:
-                        break
-                    discarded += int(ts.shape[0])
-            # Frames already queued by ticks before the run, and an estimate made from them,
-            # are as old as the dropped samples: estimated now, they would be refused as stale.
-            discarded += self._ang_write - self._ang_read
-            self._ang_read = self._ang_write
-            if self._have_estimate:
-                self._have_estimate = False
-                self._biological[:] = 0.0
-            if discarded:
-                log.info("dropped %d samples that arrived before the loop started", discarded)
-        # The gap left by dropped samples is not a loss in the streams; the watchdog counts
-        # from now.
-        self.safety.restart(clock.now(), forget_time_stamps=discarded > 0)
+        if cfg.command_path == "compiled":
+            return self._run_compiled(duration, close=close)
+        discarded = self._start_inputs()
         try:
             helpers = [] if self.recorder is None else [self.recorder.thread_id]
             with (
@@ -963,6 +982,328 @@ class RealtimeLoop:
             if close:
                 self.recorder.close(summary=report.to_dict())
         return report
+
+    # ------------------------------------------------------- compiled command path
+    def _compiled_setup(self) -> dict[str, Any]:
+        """What :func:`nmbc.runtime._command.command_loop` needs, or a ConfigError naming the
+        stage that cannot run compiled."""
+        from nmbc.runtime import _command as cmdk
+
+        n = len(self.dof_names)
+        if n > cmdk.N_MAX_DOFS:
+            raise ConfigError(f"command_path='compiled' takes at most {cmdk.N_MAX_DOFS} DOFs")
+        if not isinstance(self.clock, MonotonicClock):
+            raise ConfigError("command_path='compiled' needs the real clock (MonotonicClock)")
+        parts = getattr(self.assistance, "compiled_parts", None)
+        if not callable(parts):
+            raise ConfigError(
+                "command_path='compiled' needs the control stage's assistance "
+                f"(components.build_assistance), not {type(self.assistance).__name__}"
+            )
+        a_p, a_s, a_back = parts()
+        act: dict[str, Any] | None = None
+        if self.actuator is not None:
+            act_parts = getattr(self.actuator, "compiled_parts", None)
+            if not callable(act_parts):
+                raise ConfigError(
+                    "command_path='compiled' needs the simulated actuator of "
+                    f"components.build_actuator, not {type(self.actuator).__name__}"
+                )
+            act = act_parts()
+        handles = []
+        for what, sink in (("command", self.command_sink), ("actuator", self.actuator_sink)):
+            if sink is None:
+                handles.append(0)
+                continue
+            handle = getattr(sink, "lsl_handle", None)
+            if not isinstance(handle, int) or handle == 0:
+                raise ConfigError(
+                    f"command_path='compiled' publishes the {what} itself and needs an LSL "
+                    f"outlet (runtime.lsl.open_sink), not {type(sink).__name__}"
+                )
+            handles.append(handle)
+        if act is None:  # typed placeholders: the kernel never touches them
+            z1, z2 = np.zeros((n, 1)), np.zeros((n, 2, 2))
+            act = {
+                "c_p": z1, "c_s": z1.copy(), "p_pp": z1.copy(), "p_ad": z2, "p_bd": z2.copy(),
+                "p_cbar": z2.copy(), "p_dbar": z2.copy(), "p_x": z1.copy(),
+                "p_pending": z1.copy(), "p_out": z1.copy(), "p_theta": np.zeros(n), "fs": 1.0,
+                "q0": np.zeros(n), "rel": np.zeros(n), "target": np.zeros(n),
+                "pos": np.zeros(n), "inc": np.zeros(n), "intervals": np.zeros(cmdk.N_INTERVALS),
+                "ai": np.zeros(cmdk.AI_N, dtype=np.int64), "act_out": np.zeros(n),
+                "write_back": None,
+            }  # fmt: skip
+            has_act = False
+        else:
+            has_act = True
+        try:
+            push = cmdk.lsl_push_function()
+        except ImportError:  # no pylsl: no outlet either, the kernel never pushes
+            push = cmdk.null_push_function()
+        rows, cols = 4096, cmdk.R_CMD + 2 * n
+        buf, i_, f, ring = cmdk.new_shared(rows, cols)
+        f[cmdk.F_PERIOD] = self.period
+        f[cmdk.F_SPIN] = min(max(float(self.clock.spin_s), 20e-6), 0.5 * self.period)
+        f[cmdk.F_LIMIT] = self.guard.limit
+        f[cmdk.F_MAX_STEP] = self.guard.max_step
+        safety = self.safety_config
+        f[cmdk.F_RAMP_LIMIT] = safety.limit_nm / safety.rate_limit_nm_s + 0.1
+        cmd = np.array(self.guard.command, dtype=float)
+        args = (
+            buf, rows, cols, a_p, a_s, cmd, has_act,
+            act["c_p"], act["c_s"], act["p_pp"], act["p_ad"], act["p_bd"], act["p_cbar"],
+            act["p_dbar"], act["p_x"], act["p_pending"], act["p_out"], act["p_theta"],
+            float(act["fs"]), act["q0"], act["rel"], act["target"], act["pos"], act["inc"],
+            act["intervals"], act["ai"], act["act_out"], push, handles[0], handles[1],
+        )  # fmt: skip
+        return {
+            "args": args, "f": f, "i": i_, "ring": ring, "cmd": cmd, "n": n,
+            "write_back": [w for w in (a_back, act["write_back"]) if w is not None],
+            "has_act": has_act,
+        }  # fmt: skip
+
+    def _compile_command_path(self) -> None:
+        """Check the stages and compile the command loop now (a first call inside the run
+        would take seconds): one tick on copies of the state, with no outlet, stopped."""
+        from nmbc.runtime import _command as cmdk
+
+        setup = self._compiled_setup()
+        args = list(setup["args"])
+        args[-2] = args[-1] = 0  # no outlet: nothing is published
+        setup["i"][cmdk.I_STOP] = 1
+        cmdk.command_loop(*args)
+
+    def _publish_estimate(self, f: np.ndarray, i_: np.ndarray) -> None:
+        from nmbc.runtime import _command as cmdk
+
+        n = len(self.dof_names)
+        i_[cmdk.I_SEQ] += 1  # odd: the kernel waits
+        f[cmdk.F_EST : cmdk.F_EST + n] = self._biological
+        f[cmdk.F_EST_TIME] = self._estimate_input_time
+        i_[cmdk.I_HAVE_EST] = 1 if self._have_estimate else 0
+        if self.actuator is not None and self._latest_angle_ts > -math.inf:
+            f[cmdk.F_ANG : cmdk.F_ANG + n] = self._latest_angles[self._act_ang_idx]
+            i_[cmdk.I_HAVE_ANG] = 1
+        i_[cmdk.I_SEQ] += 1
+
+    def _drain(self, ring: np.ndarray, i_: np.ndarray, read: int, n: int) -> int:
+        """Rows the kernel wrote since ``read`` → statistics and recording; returns the new
+        read position."""
+        from nmbc.runtime import _command as cmdk
+
+        head = int(i_[cmdk.I_HEAD])
+        rows = ring.shape[0]
+        if head - read > rows:
+            log.error("command ring overrun: %d tick rows lost", head - read - rows)
+            read = head - rows
+        rec_cmd = self._rec.get("command")
+        rec_act = self._rec.get("actuator")
+        for k in range(read, head):
+            row = ring[k % rows]
+            t_pub = float(row[cmdk.R_TIME])
+            self.tick_stats.add(float(row[cmdk.R_TICK]))
+            self.wake_stats.add(max(float(row[cmdk.R_WAKE]), 0.0))
+            t_in = float(row[cmdk.R_LATENCY_INPUT])
+            if t_in == t_in:
+                self.latency_stats.add(max(t_pub - t_in, 0.0))
+            if rec_cmd is not None:
+                rec_cmd.append(t_pub, t_pub, row[cmdk.R_CMD : cmdk.R_CMD + n])
+            if rec_act is not None and row[cmdk.R_CMD + n] == row[cmdk.R_CMD + n]:
+                rec_act.append(t_pub, t_pub, row[cmdk.R_CMD + n : cmdk.R_CMD + 2 * n])
+        return head
+
+    def _run_compiled(self, duration: float | None, *, close: bool) -> LoopReport:
+        """:meth:`run` with ``command_path='compiled'`` (see :class:`LoopConfig`)."""
+        from nmbc.control.assistance import Fault as AssistanceFault
+        from nmbc.runtime import _command as cmdk
+
+        setup = self._compiled_setup()
+        f, i_, ring, n = setup["f"], setup["i"], setup["ring"], setup["n"]
+        clock, cfg = self.clock, self.config
+        prepare = getattr(clock, "prepare", None)
+        if callable(prepare):
+            prepare()
+        discarded = self._start_inputs()
+        prio = None
+        if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO:
+            prio = os.sched_getparam(0).sched_priority
+        errors: list[BaseException] = []
+
+        def command_thread() -> None:
+            try:
+                if prio is not None:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                set_timer_slack(1000)
+                cmdk.command_loop(*setup["args"])
+            except BaseException as err:  # pragma: no cover - reported below
+                errors.append(err)
+                i_[cmdk.I_DONE] = 1
+
+        fault_reported = False
+        stop_flagged = False
+        read = 0
+        end = start = clock.now()
+        try:
+            helpers = [] if self.recorder is None else [self.recorder.thread_id]
+            with (
+                self._signals(),
+                self._quiet_runtime(),
+                helper_threads_realtime([t for t in helpers if t is not None]),
+            ):
+                thread = threading.Thread(target=command_thread, name="nmbc-command", daemon=True)
+                thread.start()
+                if prio is not None:  # the inputs one priority below the command
+                    with contextlib.suppress(PermissionError, OSError):
+                        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, prio - 1)))
+                while i_[cmdk.I_RUNNING] == 0 and i_[cmdk.I_DONE] == 0:
+                    time.sleep(1e-4)
+                start = float(f[cmdk.F_START]) if f[cmdk.F_START] > 0 else clock.now()
+                if self.recorder is not None:
+                    self.recorder.event("start", start, rate_hz=cfg.rate_hz, command="compiled")
+                armed = False
+                next_status = start
+                t_next = clock.now()
+                last_updates = -1
+                last_angle_ts = -math.inf
+                while i_[cmdk.I_DONE] == 0:
+                    now = clock.now()
+                    if not armed:
+                        counts = self.safety.stream_counts()
+                        if all(c["samples"] > 0 for c in counts.values()) or (
+                            now - start >= cfg.startup_timeout_s
+                        ):
+                            self.safety.arm(now)
+                            armed = True
+                    if duration is not None and now - start >= duration:
+                        self.request_stop("duration")
+                    if self._stop_requested is not None and not stop_flagged:
+                        i_[cmdk.I_STOP] = 1
+                        stop_flagged = True
+                        log.info("stopping (%s): ramping the command to zero", self._stop_requested)
+                    self.tick_inputs(now)
+                    if self.model_updates != last_updates or self._latest_angle_ts != last_angle_ts:
+                        self._publish_estimate(f, i_)
+                        last_updates, last_angle_ts = self.model_updates, self._latest_angle_ts
+                    if self._reset_requested:
+                        self._reset_requested = False
+                        ok, reason = self.safety.reset(now)
+                        self.last_reset = (now, ok, reason)
+                        if ok:
+                            i_[cmdk.I_RESET] = 1
+                            fault_reported = False
+                            self.resets += 1
+                        if self.recorder is not None:
+                            self.recorder.event("reset", now, done=ok, reason=reason)
+                        log.info("fault reset %s: %s", "done" if ok else "refused", reason)
+                    if not stop_flagged:
+                        self.safety.watchdog(now)
+                    code = int(i_[cmdk.I_FAULT])
+                    if code and not fault_reported:
+                        side, kind = divmod(code, 16)
+                        self.safety.trip(
+                            now,
+                            FaultCause.ASSISTANCE,
+                            "assistance",
+                            f"{self.dof_names[side]}: {AssistanceFault(kind).name}",
+                        )
+                        fault_reported = True
+                    if self.safety.tripped and i_[cmdk.I_RESET] == 0:
+                        i_[cmdk.I_TRIPPED] = 1
+                    read = self._drain(ring, i_, read, n)
+                    self.ticks, self.missed = int(i_[cmdk.I_TICKS]), int(i_[cmdk.I_MISSED])
+                    self.skipped = int(i_[cmdk.I_SKIPPED])
+                    self.guard.command[:] = setup["cmd"]
+                    if now >= next_status:
+                        self.status = self._status(now, start)
+                        next_status = now + cfg.status_interval_s
+                    t_next += self.period
+                    rest = t_next - clock.now()
+                    if rest > 0.0:
+                        time.sleep(rest)
+                    else:
+                        t_next -= rest
+                    if not thread.is_alive() and i_[cmdk.I_DONE] == 0:  # pragma: no cover
+                        break
+                thread.join(timeout=2.0)
+                read = self._drain(ring, i_, read, n)
+                if prio is not None:
+                    with contextlib.suppress(PermissionError, OSError):
+                        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                end = float(f[cmdk.F_END]) if f[cmdk.F_END] > 0 else clock.now()
+                self.ticks, self.missed = int(i_[cmdk.I_TICKS]), int(i_[cmdk.I_MISSED])
+                self.skipped = int(i_[cmdk.I_SKIPPED])
+                self.guard.set_command(setup["cmd"])
+                for write_back in setup["write_back"]:
+                    write_back()
+                self.status = self._status(end, start)
+        except BaseException:
+            i_[cmdk.I_STOP] = 1
+            if close:
+                self._close()
+                if self.recorder is not None:
+                    self.recorder.close()
+            raise
+        if errors:
+            raise errors[0]
+        if close:
+            self._close()
+        elapsed = max(end - start, 1e-12)
+        report = LoopReport(
+            duration_s=elapsed,
+            ticks=self.ticks,
+            rate_hz=self.ticks / elapsed,
+            target_rate_hz=cfg.rate_hz,
+            missed_deadlines=self.missed,
+            missed_fraction=self.missed / max(1, self.ticks + self.skipped),
+            skipped_ticks=self.skipped,
+            tick=self.tick_stats.summary(),
+            model=self.model_stats.summary(),
+            latency=self.latency_stats.summary(),
+            wake_late=self.wake_stats.summary(),
+            model_updates=self.model_updates,
+            model_rate_hz=self.model_updates / elapsed,
+            model_mode="each joint-angle frame"
+            if cfg.model_rate_hz is None
+            else f"fixed {cfg.model_rate_hz:g} Hz",
+            samples=self.safety.stream_counts(),
+            faults=tuple(self.safety.faults),
+            tripped_at_end=self.safety.tripped,
+            stopped_by=self._stop_requested or "end",
+            ramp_down_s=float(f[cmdk.F_RAMP_DOWN]),
+            resets=self.resets,
+            stale_emg_frames=self.stale_emg_frames,
+            discarded_at_start=discarded,
+            extra={"command_path": "compiled", "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS])},
+        )
+        if self.recorder is not None:
+            self.recorder.event("stop", end, reason=report.stopped_by)
+            if close:
+                self.recorder.close(summary=report.to_dict())
+        return report
+
+    def _start_inputs(self) -> int:
+        """Drop the backlog (``discard_backlog``) and restart the watchdog; returns the count."""
+        discarded = 0
+        if self.config.discard_backlog:
+            for src in (self.emg_source, self.angle_source):
+                for _ in range(10000):
+                    _, ts = src.pull()
+                    if ts.shape[0] == 0:
+                        break
+                    discarded += int(ts.shape[0])
+            # Frames already queued by ticks before the run, and an estimate made from them,
+            # are as old as the dropped samples: estimated now, they would be refused as stale.
+            discarded += self._ang_write - self._ang_read
+            self._ang_read = self._ang_write
+            if self._have_estimate:
+                self._have_estimate = False
+                self._biological[:] = 0.0
+            if discarded:
+                log.info("dropped %d samples that arrived before the loop started", discarded)
+        # The gap left by dropped samples is not a loss in the streams; the watchdog counts
+        # from now.
+        self.safety.restart(self.clock.now(), forget_time_stamps=discarded > 0)
+        return discarded
 
     def _close(self) -> None:
         # A last zero command, then release everything; errors here must not hide the report.

@@ -467,6 +467,12 @@ class LslSink:
         self._x[:] = values
         self.outlet.push_sample(self._x, timestamp)
 
+    @property
+    def lsl_handle(self) -> int:
+        """liblsl's outlet handle (for the compiled command path's own pushes; 0 if closed)."""
+        obj = getattr(self.outlet, "obj", None)
+        return int(getattr(obj, "value", 0) or 0)
+
     def close(self) -> None:
         """Withdraw the outlet."""
         self._fast = None

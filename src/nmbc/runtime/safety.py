@@ -733,6 +733,11 @@ class CommandGuard:
         self.command[:] = cmd
         return self.command
 
+    def set_command(self, command: np.ndarray) -> None:
+        """Take over a command computed elsewhere (the compiled command path's), N·m."""
+        self._cmd = [float(c) for c in command]
+        self.command[:] = self._cmd
+
     @property
     def at_zero(self) -> bool:
         """Whether every command is exactly zero."""

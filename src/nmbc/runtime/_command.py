@@ -1,0 +1,371 @@
+"""The compiled 1 kHz command path (``LoopConfig.command_path = "compiled"``).
+
+One numba function, :func:`command_loop`, runs the command part of every tick without the
+GIL, in its own thread: it sleeps to each deadline (``clock_nanosleep``), reads the newest
+estimate the Python side published, runs the assistance (``nmbc.control``'s kernel), the
+command guard (±limit, rate limit, zero while tripped or stopping), publishes the command on
+its LSL outlet (liblsl's ``lsl_push_sample_dtp``), steps the simulated actuator
+(``nmbc.control``'s ``_closed_loop_tick``) and writes one row per tick into a ring that the
+Python side drains into the recording and the statistics. The Python side (inputs, EMG stage,
+model, safety checks, watchdog, recording) runs in the loop's own thread; the two share two
+small arrays (:data:`F_*` and :data:`I_*` below) and the ring.
+
+Why: the Python command path of :class:`~nmbc.runtime.loop.RealtimeLoop` makes tens of Python
+calls per tick, each 10-40 times slower after a sleep on the shared VM than warm, and shares the
+GIL with the model's frames; compiled and GIL-free, a tick is a few µs and only the platform's
+own wake-up latency is left.
+
+The arithmetic is the Python path's: :func:`command_tick` = ``Assistance.step`` per side +
+``CommandGuard.step``; :func:`load_position` = ``SimulatedActuator._load_position`` (tests check
+both against the Python objects). Shared-state protocol: the Python side writes the estimate
+between two increments of ``I_SEQ`` (odd while writing; the kernel re-reads until it sees the
+same even value before and after: a seqlock; x86-64 and ARM64 keep these stores and loads in
+order for this use because every access is a plain aligned 8-byte load or store through numpy
+and the kernel re-checks). Flags the Python side sets: ``I_TRIPPED`` (latch the command to
+zero), ``I_STOP`` (ramp to zero and return), ``I_RESET`` (clear the assistance's latched faults
+and ``I_TRIPPED``, after the safety monitor accepted a reset). The kernel reports an assistance
+fault in ``I_FAULT`` (side × 16 + code).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import math
+
+import numpy as np
+
+from nmbc._numba import jit
+from nmbc.control import _kernels as ck
+
+__all__ = ["command_loop", "command_tick", "load_position", "new_shared"]
+
+# ---- shared float64 block -------------------------------------------------------------------
+F_EST_TIME = 0  # newest input time stamp of the published estimate, s
+F_PERIOD = 1  # tick period, s
+F_SPIN = 2  # busy-wait before each deadline, s
+F_LIMIT = 3  # |command| bound, N·m
+F_MAX_STEP = 4  # rate limit × period, N·m per tick
+F_RAMP_LIMIT = 5  # longest ramp to zero after a stop request, s
+F_START = 6  # time of the first tick, s (written by the kernel)
+F_END = 7  # time the kernel returned, s
+F_RAMP_DOWN = 8  # stop request → zero command, s
+F_EST = 16  # 16..: estimated biological torque per commanded DOF, N·m
+N_MAX_DOFS = 8
+F_ANG = F_EST + N_MAX_DOFS  # the commanded joints' newest angles, rad
+F_N = F_ANG + N_MAX_DOFS
+
+# ---- shared int64 block ---------------------------------------------------------------------
+I_SEQ = 0  # seqlock of the estimate and angles (odd while the Python side writes)
+I_HAVE_EST = 1
+I_HAVE_ANG = 2
+I_TRIPPED = 3
+I_STOP = 4
+I_RESET = 5
+I_FAULT = 6  # 0 or side * 16 + assistance fault code
+I_RUNNING = 7
+I_DONE = 8
+I_TICKS = 9
+I_MISSED = 10
+I_SKIPPED = 11
+I_HEAD = 12  # rows written into the ring so far
+I_PUSH_ERRORS = 13  # liblsl push calls that returned an error
+I_TS = 14  # 14, 15: the timespec clock_gettime fills (see below)
+I_N = 16
+
+# ---- actuator interpolation state -----------------------------------------------------------
+AI_HAS_Q0 = 0
+AI_REMAINING = 1
+AI_SINCE_FRAME = 2
+AI_N_INTERVALS = 3
+AI_N = 4
+N_INTERVALS = 8
+
+# ---- ring rows --------------------------------------------------------------------------------
+R_TIME = 0  # publication time, s
+R_TICK = 1  # tick's work, s
+R_WAKE = 2  # wake-up after the deadline, s
+R_LATENCY_INPUT = 3  # newest input time of an estimate first used now, else NaN
+R_CMD = 4  # 4..4+n: command; then n actuator torques
+
+
+def new_shared(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One shared buffer and its three views: ``(buffer, ints, floats, ring)``.
+
+    One allocation on purpose: the kernel passes a pointer into it to ``clock_gettime`` at
+    least once per turn of every loop, so the compiler must assume the buffer can change
+    there and reloads the flags the Python side sets (and completes the stores it reads),
+    rather than keeping them in registers.
+    """
+    buf = np.zeros(I_N + F_N + rows * cols, dtype=np.int64)
+    ints, floats, ring = _views(buf, rows, cols)
+    floats[F_EST_TIME] = -math.inf
+    ring[:] = math.nan
+    return buf, ints, floats, ring
+
+
+@jit
+def _views(buf, rows, cols):
+    ints = buf[:I_N]
+    floats = buf[I_N : I_N + F_N].view(np.float64)
+    ring = buf[I_N + F_N : I_N + F_N + rows * cols].view(np.float64).reshape(rows, cols)
+    return ints, floats, ring
+
+
+# ---- clocks (libc through ctypes, callable from compiled code) -------------------------------
+_libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+# Pointers are passed as integers (``arr.ctypes.data``): the same register on x86-64 and ARM64.
+_clock_gettime = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int, ctypes.c_size_t)(
+    ctypes.cast(_libc.clock_gettime, ctypes.c_void_p).value
+)
+_clock_nanosleep = ctypes.CFUNCTYPE(
+    ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_size_t, ctypes.c_size_t
+)(ctypes.cast(_libc.clock_nanosleep, ctypes.c_void_p).value)
+_CLOCK_MONOTONIC = 1  # Linux; time.monotonic and LSL's local_clock use the same clock
+_TIMER_ABSTIME = 1
+
+
+def lsl_push_function():
+    """liblsl's ``lsl_push_sample_dtp`` as a ctypes function compiled code can call."""
+    from pylsl.lib import lib
+
+    return ctypes.CFUNCTYPE(
+        ctypes.c_int32, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_double, ctypes.c_int32
+    )(ctypes.cast(lib.lsl_push_sample_dtp, ctypes.c_void_p).value)
+
+
+def null_push_function():
+    """A stand-in with ``lsl_push_sample_dtp``'s signature when pylsl is not installed (the
+    kernel calls it only for an outlet handle other than 0, and there is no outlet then)."""
+    proto = ctypes.CFUNCTYPE(
+        ctypes.c_int32, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_double, ctypes.c_int32
+    )
+    return proto(ctypes.cast(_libc.abs, ctypes.c_void_p).value)  # never called
+
+
+@jit
+def _now(ts):
+    _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
+    return ts[0] + ts[1] * 1e-9
+
+
+@jit
+def _sleep_until(ts, t):
+    sec = math.floor(t)
+    ts[0] = np.int64(sec)
+    ts[1] = np.int64((t - sec) * 1e9)
+    _clock_nanosleep(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ts.ctypes.data, 0)
+
+
+# ---- one tick ---------------------------------------------------------------------------------
+@jit
+def command_tick(
+    now, est, est_time, have_est, tripped, stopping, a_p, a_s, limit, max_step, targets, cmd
+):
+    """Assistance per side, then the guard; ``cmd`` (N·m) is updated in place.
+
+    The Python path's ``tick_command``: ``a_p``/``a_s`` are the sides' assistance parameters
+    and states (rows; while ``tripped`` each side is tripped as ``Assistance.trip`` does);
+    a side whose assistance latches a fault zeroes the target of every side at once, as the
+    loop's safety trip does; the guard is ``CommandGuard.step`` (±limit, ``max_step`` per
+    tick, to zero while tripped, stopping or faulted). ``targets`` is scratch. Returns the
+    first side whose assistance latched a fault this tick or before (-1: none), unless
+    ``tripped``.
+    """
+    n = cmd.shape[0]
+    age = 0.0
+    if have_est:
+        age = now - est_time
+        if age < 0.0:
+            age = 0.0
+    if tripped:
+        for i in range(n):
+            if a_s[i, ck.AS_FAULT] == ck.FAULT_NONE:
+                a_s[i, ck.AS_FAULT] = ck.FAULT_EXTERNAL
+            a_s[i, ck.AS_CMD] = 0.0
+    faulted = -1
+    for i in range(n):
+        torque = est[i] if have_est else 0.0
+        targets[i] = ck._assistance_step(a_p[i], a_s[i], torque, age)
+        if not tripped and faulted < 0 and a_s[i, ck.AS_FAULT] != ck.FAULT_NONE:
+            faulted = i
+    zero = tripped or stopping or faulted >= 0
+    for i in range(n):
+        x = 0.0 if zero else targets[i]
+        if not math.isfinite(x):
+            x = 0.0
+        elif x > limit:
+            x = limit
+        elif x < -limit:
+            x = -limit
+        c = cmd[i]
+        d = x - c
+        if d > max_step:
+            c += max_step
+        elif d < -max_step:
+            c -= max_step
+        else:
+            c = x  # exact: reaches the target (and zero) without rounding residue
+        cmd[i] = c
+    return faulted
+
+
+@jit
+def load_position(angles, q0, rel, target, pos, inc, intervals, ai):
+    """``SimulatedActuator._load_position``: the load angle (rad, relative to the first) this
+    tick, moving linearly to each new frame over the median frame interval. Updates ``pos``."""
+    n = angles.shape[0]
+    if ai[AI_HAS_Q0] == 0:
+        for i in range(n):
+            q0[i] = angles[i]
+        ai[AI_HAS_Q0] = 1
+    new_frame = False
+    for i in range(n):
+        r = angles[i] - q0[i]
+        rel[i] = r
+        if r != target[i]:
+            new_frame = True
+    if new_frame:
+        if ai[AI_SINCE_FRAME] > 0:
+            intervals[ai[AI_N_INTERVALS] % N_INTERVALS] = ai[AI_SINCE_FRAME]
+            ai[AI_N_INTERVALS] += 1
+        m = min(ai[AI_N_INTERVALS], N_INTERVALS)
+        ticks = 1
+        if m > 0:
+            ticks = int(np.rint(np.median(intervals[:m])))
+        ai[AI_REMAINING] = max(ticks, 1)
+        for i in range(n):
+            target[i] = rel[i]
+            inc[i] = (target[i] - pos[i]) / ai[AI_REMAINING]
+        ai[AI_SINCE_FRAME] = 0
+    ai[AI_SINCE_FRAME] += 1
+    if ai[AI_REMAINING] > 1:
+        for i in range(n):
+            pos[i] += inc[i]
+        ai[AI_REMAINING] -= 1
+    else:
+        for i in range(n):
+            pos[i] = target[i]
+        ai[AI_REMAINING] = 0
+
+
+@jit
+def _read_shared(f, i_, n, est, angles):
+    """A consistent copy of the estimate and the angles (seqlock); returns the flags."""
+    ts = i_[I_TS : I_TS + 2]
+    while True:
+        _now(ts)  # also a compiler barrier: the loads below are made again each turn
+        s1 = i_[I_SEQ]
+        if s1 % 2 == 1:
+            continue  # the Python side is writing
+        est_time = f[F_EST_TIME]
+        have_est = i_[I_HAVE_EST]
+        have_ang = i_[I_HAVE_ANG]
+        for k in range(n):
+            est[k] = f[F_EST + k]
+            angles[k] = f[F_ANG + k]
+        if i_[I_SEQ] == s1:
+            return est_time, have_est != 0, have_ang != 0
+
+
+@jit
+def command_loop(
+    buf, rows, cols, a_p, a_s, cmd,
+    has_act, c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, p_theta, fs,
+    q0, rel, target, pos, inc, intervals, ai, act_out,
+    push, cmd_handle, act_handle,
+):  # fmt: skip
+    """The 1 kHz command loop; returns when a stop was requested and the command is zero
+    (or after ``F_RAMP_LIMIT``). Runs without the GIL (see the module's docstring)."""
+    i_, f, ring = _views(buf, rows, cols)
+    ts = i_[I_TS : I_TS + 2]
+    n = cmd.shape[0]
+    period = f[F_PERIOD]
+    spin = f[F_SPIN]
+    limit = f[F_LIMIT]
+    max_step = f[F_MAX_STEP]
+    ramp_limit = f[F_RAMP_LIMIT]
+    est = np.zeros(n)
+    angles = np.zeros(n)
+    targets = np.zeros(n)
+    sl = np.zeros(2, dtype=np.int64)
+    last_latency_input = -math.inf
+    start = _now(ts)
+    f[F_START] = start
+    i_[I_RUNNING] = 1
+    t_next = start
+    stop_time = math.nan
+    while True:
+        wake = t_next - spin
+        if wake - _now(ts) > 0.0:
+            _sleep_until(sl, wake)
+        while _now(ts) < t_next:
+            pass
+        t_wake = _now(ts)
+        if i_[I_RESET] != 0:
+            for k in range(n):
+                for m in range(a_s.shape[1]):
+                    a_s[k, m] = 0.0
+            i_[I_FAULT] = 0
+            i_[I_TRIPPED] = 0
+            i_[I_RESET] = 0
+        stopping = i_[I_STOP] != 0
+        if stopping and stop_time != stop_time:
+            stop_time = t_wake
+        tripped = i_[I_TRIPPED] != 0
+        est_time, have_est, have_ang = _read_shared(f, i_, n, est, angles)
+        faulted = command_tick(
+            t_wake, est, est_time, have_est, tripped, stopping, a_p, a_s, limit, max_step,
+            targets, cmd,
+        )  # fmt: skip
+        if faulted >= 0 and i_[I_FAULT] == 0:
+            i_[I_FAULT] = faulted * 16 + np.int64(a_s[faulted, ck.AS_FAULT])
+        t_pub = _now(ts)
+        if cmd_handle != 0 and push(cmd_handle, cmd.ctypes.data, t_pub, 1) != 0:
+            i_[I_PUSH_ERRORS] += 1
+        if has_act and have_ang:
+            load_position(angles, q0, rel, target, pos, inc, intervals, ai)
+            for k in range(n):
+                v = (pos[k] - p_theta[k]) * fs
+                act_out[k] = ck._closed_loop_tick(
+                    c_p[k], c_s[k], p_pp[k], p_ad[k], p_bd[k], p_cbar[k], p_dbar[k],
+                    p_x[k], p_pending[k], cmd[k], v, p_out[k],
+                )  # fmt: skip
+                p_theta[k] = pos[k]
+            if act_handle != 0 and push(act_handle, act_out.ctypes.data, t_pub, 1) != 0:
+                i_[I_PUSH_ERRORS] += 1
+        t_done = _now(ts)
+        row = ring[i_[I_HEAD] % rows]
+        row[R_TIME] = t_pub
+        row[R_TICK] = t_done - t_wake
+        row[R_WAKE] = t_wake - t_next
+        if have_est and est_time != last_latency_input:
+            row[R_LATENCY_INPUT] = est_time
+            last_latency_input = est_time
+        else:
+            row[R_LATENCY_INPUT] = math.nan
+        for k in range(n):
+            row[R_CMD + k] = cmd[k]
+            row[R_CMD + n + k] = act_out[k] if has_act and have_ang else math.nan
+        _now(ts)  # a compiler barrier: the row is stored before the head moves
+        i_[I_HEAD] += 1  # the reader takes the rows below the head
+        i_[I_TICKS] += 1
+        if t_done > t_next + period:
+            i_[I_MISSED] += 1
+        t_next += period
+        if t_done > t_next:
+            behind = int((t_done - t_next) / period) + 1
+            t_next += behind * period
+            i_[I_SKIPPED] += behind
+            i_[I_MISSED] += behind
+        if stopping:
+            at_zero = True
+            for k in range(n):
+                if cmd[k] != 0.0:
+                    at_zero = False
+            if at_zero or t_done - stop_time > ramp_limit:
+                f[F_RAMP_DOWN] = t_done - stop_time
+                break
+    f[F_END] = _now(ts)
+    i_[I_DONE] = 1
+    return 0
