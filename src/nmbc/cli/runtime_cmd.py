@@ -169,6 +169,13 @@ def run_command(
         help="Run the loop at SCHED_FIFO priority if allowed (restored at the end).",
     ),
     cpu: int | None = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
+    command_path: str = typer.Option(
+        "auto",
+        "--command-path",
+        help="compiled: the 1 kHz command in compiled code in its own thread (the inputs and "
+        "the model in this one); python: both in one Python thread; auto: compiled when the "
+        "stages allow it (docs/runtime.md).",
+    ),
     resolve_timeout: float = typer.Option(
         5.0, "--resolve-timeout", help="Seconds to find each stream."
     ),
@@ -294,6 +301,14 @@ def run_command(
                 "argv": sys.argv,
             },
         )
+    if command_path not in ("auto", "compiled", "python"):
+        raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
+    if command_path == "auto":
+        compilable = hasattr(assistance, "compiled_parts") and (
+            actuator is None or hasattr(actuator, "compiled_parts")
+        )
+        command_path = "compiled" if compilable else "python"
+    log.info("command path: %s", command_path)
     loop = RealtimeLoop(
         emg_source=emg,
         angle_source=angles,
@@ -301,7 +316,9 @@ def run_command(
         model=model,
         assistance=assistance,
         clock=MonotonicClock(),
-        config=LoopConfig(rate_hz=rate, model_rate_hz=model_rate or None),
+        config=LoopConfig(
+            rate_hz=rate, model_rate_hz=model_rate or None, command_path=command_path
+        ),
         safety=safety,
         biological_sink=bio_sink,
         command_sink=cmd_sink,

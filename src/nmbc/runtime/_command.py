@@ -143,18 +143,24 @@ def null_push_function():
     return proto(ctypes.cast(_libc.abs, ctypes.c_void_p).value)  # never called
 
 
+def clock_functions():
+    """libc's ``clock_gettime`` and ``clock_nanosleep``, passed to :func:`command_loop` as
+    arguments (as globals they would keep numba from caching the compiled loop)."""
+    return _clock_gettime, _clock_nanosleep
+
+
 @jit
-def _now(ts):
-    _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
+def _now(gettime, ts):
+    gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
     return ts[0] + ts[1] * 1e-9
 
 
 @jit
-def _sleep_until(ts, t):
+def _sleep_until(nanosleep, ts, t):
     sec = math.floor(t)
     ts[0] = np.int64(sec)
     ts[1] = np.int64((t - sec) * 1e9)
-    _clock_nanosleep(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ts.ctypes.data, 0)
+    nanosleep(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ts.ctypes.data, 0)
 
 
 # ---- one tick ---------------------------------------------------------------------------------
@@ -250,11 +256,11 @@ def load_position(angles, q0, rel, target, pos, inc, intervals, ai):
 
 
 @jit
-def _read_shared(f, i_, n, est, angles):
+def _read_shared(gettime, f, i_, n, est, angles):
     """A consistent copy of the estimate and the angles (seqlock); returns the flags."""
     ts = i_[I_TS : I_TS + 2]
     while True:
-        _now(ts)  # also a compiler barrier: the loads below are made again each turn
+        _now(gettime, ts)  # also a compiler barrier: the loads below are made again each turn
         s1 = i_[I_SEQ]
         if s1 % 2 == 1:
             continue  # the Python side is writing
@@ -273,7 +279,7 @@ def command_loop(
     buf, rows, cols, a_p, a_s, cmd,
     has_act, c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, p_theta, fs,
     q0, rel, target, pos, inc, intervals, ai, act_out,
-    push, cmd_handle, act_handle,
+    push, cmd_handle, act_handle, gettime, nanosleep,
 ):  # fmt: skip
     """The 1 kHz command loop; returns when a stop was requested and the command is zero
     (or after ``F_RAMP_LIMIT``). Runs without the GIL (see the module's docstring)."""
@@ -290,18 +296,18 @@ def command_loop(
     targets = np.zeros(n)
     sl = np.zeros(2, dtype=np.int64)
     last_latency_input = -math.inf
-    start = _now(ts)
+    start = _now(gettime, ts)
     f[F_START] = start
     i_[I_RUNNING] = 1
     t_next = start
     stop_time = math.nan
     while True:
         wake = t_next - spin
-        if wake - _now(ts) > 0.0:
-            _sleep_until(sl, wake)
-        while _now(ts) < t_next:
+        if wake - _now(gettime, ts) > 0.0:
+            _sleep_until(nanosleep, sl, wake)
+        while _now(gettime, ts) < t_next:
             pass
-        t_wake = _now(ts)
+        t_wake = _now(gettime, ts)
         if i_[I_RESET] != 0:
             for k in range(n):
                 for m in range(a_s.shape[1]):
@@ -313,14 +319,14 @@ def command_loop(
         if stopping and stop_time != stop_time:
             stop_time = t_wake
         tripped = i_[I_TRIPPED] != 0
-        est_time, have_est, have_ang = _read_shared(f, i_, n, est, angles)
+        est_time, have_est, have_ang = _read_shared(gettime, f, i_, n, est, angles)
         faulted = command_tick(
             t_wake, est, est_time, have_est, tripped, stopping, a_p, a_s, limit, max_step,
             targets, cmd,
         )  # fmt: skip
         if faulted >= 0 and i_[I_FAULT] == 0:
             i_[I_FAULT] = faulted * 16 + np.int64(a_s[faulted, ck.AS_FAULT])
-        t_pub = _now(ts)
+        t_pub = _now(gettime, ts)
         if cmd_handle != 0 and push(cmd_handle, cmd.ctypes.data, t_pub, 1) != 0:
             i_[I_PUSH_ERRORS] += 1
         if has_act and have_ang:
@@ -334,7 +340,7 @@ def command_loop(
                 p_theta[k] = pos[k]
             if act_handle != 0 and push(act_handle, act_out.ctypes.data, t_pub, 1) != 0:
                 i_[I_PUSH_ERRORS] += 1
-        t_done = _now(ts)
+        t_done = _now(gettime, ts)
         row = ring[i_[I_HEAD] % rows]
         row[R_TIME] = t_pub
         row[R_TICK] = t_done - t_wake
@@ -347,7 +353,7 @@ def command_loop(
         for k in range(n):
             row[R_CMD + k] = cmd[k]
             row[R_CMD + n + k] = act_out[k] if has_act and have_ang else math.nan
-        _now(ts)  # a compiler barrier: the row is stored before the head moves
+        _now(gettime, ts)  # a compiler barrier: the row is stored before the head moves
         i_[I_HEAD] += 1  # the reader takes the rows below the head
         i_[I_TICKS] += 1
         if t_done > t_next + period:
@@ -366,6 +372,6 @@ def command_loop(
             if at_zero or t_done - stop_time > ramp_limit:
                 f[F_RAMP_DOWN] = t_done - stop_time
                 break
-    f[F_END] = _now(ts)
+    f[F_END] = _now(gettime, ts)
     i_[I_DONE] = 1
     return 0

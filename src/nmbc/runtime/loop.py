@@ -1055,6 +1055,7 @@ class RealtimeLoop:
             act["p_dbar"], act["p_x"], act["p_pending"], act["p_out"], act["p_theta"],
             float(act["fs"]), act["q0"], act["rel"], act["target"], act["pos"], act["inc"],
             act["intervals"], act["ai"], act["act_out"], push, handles[0], handles[1],
+            *cmdk.clock_functions(),
         )  # fmt: skip
         return {
             "args": args, "f": f, "i": i_, "ring": ring, "cmd": cmd, "n": n,
@@ -1069,7 +1070,7 @@ class RealtimeLoop:
 
         setup = self._compiled_setup()
         args = list(setup["args"])
-        args[-2] = args[-1] = 0  # no outlet: nothing is published
+        args[-4] = args[-3] = 0  # no outlet: nothing is published
         setup["i"][cmdk.I_STOP] = 1
         cmdk.command_loop(*args)
 
