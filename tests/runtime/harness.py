@@ -48,6 +48,7 @@ def run_replay(
     clock=None,
     outlets: bool = True,
     safety: SafetyConfig | None = None,
+    export: bool = True,
 ) -> ReplayRun:
     """Replay ``trial`` on two fresh LSL streams and run the loop on them until it ends."""
     tag = uuid.uuid4().hex[:10]
@@ -110,6 +111,9 @@ def run_replay(
     finally:
         replay.close()
     out = tmp_path / "export"
+    if not export:  # e.g. a run whose estimates turn NaN on purpose (the .sto reader refuses)
+        empty = np.zeros((0, len(model.dof_names)))
+        return ReplayRun(report, replay.report, out, rec_dir, np.zeros(0), empty, ())
     export_recording(rec_dir, out)
     tb = read_table(out / "torque_biological.sto")
     # Export time is from the first input sample = the trial's first frame (none missed):

@@ -1,0 +1,225 @@
+"""The compiled command path (``LoopConfig.command_path="compiled"``).
+
+Its per-tick arithmetic against the Python path's objects (the control stage's assistance,
+``CommandGuard``, ``SimulatedActuator``), tick for tick; its configuration errors; and runs on
+the real clock over loopback LSL: every frame estimated, the command bounded, rate-limited and
+equal to the slew-limited support ratio × the estimate, a non-finite estimate latching the
+command to zero, and a stop ramping it down. ``tests/cli/test_runtime_cli.py`` runs it through
+``nmbc run`` (the default there) with the real model and the simulated actuator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nmbc.errors import ConfigError
+from nmbc.io.trial import load_trial
+from nmbc.runtime import FaultCause, LoopConfig, RealtimeLoop
+from nmbc.runtime import _command as cmdk
+from nmbc.runtime.recording import read_recording
+from nmbc.runtime.safety import CommandGuard
+
+from .doubles import (
+    ANGLE_NAMES,
+    DOF_NAMES,
+    EMG_NAMES,
+    FakeClock,
+    FirstOrderModel,
+    ListSink,
+    PassThrough,
+    RatioAssistance,
+    ScriptedSource,
+    default_model,
+    synthetic_gait,
+)
+from .harness import run_replay
+
+components = pytest.importorskip("nmbc.runtime.components")
+pytest.importorskip("nmbc.control")
+
+DOFS = ("ankle_angle_r", "ankle_angle_l")
+
+
+def _assistance(ratio: float = 0.5):
+    return components.build_assistance(
+        DOFS, support_ratio=ratio, limit=40.0, rate_limit=1000.0, period=1e-3
+    )
+
+
+def test_command_tick_equals_the_python_path():
+    """Assistance per side + guard, compiled, = the adapter + CommandGuard, tick for tick,
+    through an external trip, a reset, a stop and a non-finite estimate on one side."""
+    rng = np.random.default_rng(11)
+    n_ticks = 1500
+    torques = np.cumsum(rng.normal(0, 3.0, (n_ticks, 2)), axis=0) - 60.0
+    ages = rng.uniform(0.0, 0.03, n_ticks)
+    torques[1200, 0] = math.nan  # one side's input: both sides go to zero at once
+    tripped = np.zeros(n_ticks, dtype=bool)
+    tripped[300:450] = True
+    reset_at = 450
+    stopping = np.zeros(n_ticks, dtype=bool)
+    stopping[900:1000] = True
+
+    py, guard = _assistance(), CommandGuard(2, 40.0, 1000.0, 1e-3)
+    a_p, a_s, _ = _assistance().compiled_parts()
+    cmd, targets = np.zeros(2), np.zeros(2)
+    assist_tripped = False
+    latched_py = latched_c = False
+    for k in range(n_ticks):
+        if k == reset_at:
+            py.reset()
+            assist_tripped = False
+            a_s[:] = 0.0
+        # the Python path (RealtimeLoop.tick_command)
+        trip = bool(tripped[k]) or latched_py
+        if trip and not assist_tripped:
+            py.trip("test")
+            assist_tripped = True
+        target = py.step(torques[k], float(ages[k]))
+        faulted = not trip and py.faulted
+        want = guard.step(target, zero=trip or faulted or bool(stopping[k]))
+        latched_py = latched_py or faulted
+        # the compiled tick, fed the same flags
+        side = cmdk.command_tick(
+            10.0 + ages[k], torques[k], 10.0, True, bool(tripped[k]) or latched_c,
+            bool(stopping[k]), a_p, a_s, 40.0, 1.0, targets, cmd,
+        )  # fmt: skip
+        latched_c = latched_c or side >= 0
+        np.testing.assert_array_equal(cmd, want, err_msg=f"tick {k}")
+    assert latched_py and latched_c  # the NaN latched both
+    assert np.all(cmd == 0.0)
+
+
+def test_load_position_equals_the_simulated_actuator():
+    """The compiled ankle interpolation = ``SimulatedActuator._load_position`` (frames every
+    8-12 ticks, in bursts, and an ankle standing still)."""
+    act = components.build_actuator(DOFS, period=1e-3)
+    parts = act.compiled_parts()
+    rng = np.random.default_rng(5)
+    angles = np.array([0.1, -0.2])
+    pos = parts["pos"]
+    for k in range(3000):
+        if k % int(rng.integers(8, 13)) == 0 and not 1500 <= k < 1700:
+            angles = angles + rng.normal(0.0, 0.01, 2)
+        want = list(act._load_position(angles.copy()))
+        cmdk.load_position(
+            angles.copy(), parts["q0"], parts["rel"], parts["target"], pos, parts["inc"],
+            parts["intervals"], parts["ai"],
+        )  # fmt: skip
+        np.testing.assert_array_equal(pos, want, err_msg=f"tick {k}")
+
+
+def _loop(**kw):
+    clock = FakeClock(1000.0)
+    t, e, a = synthetic_gait(1000.0, 1.0)
+    args = dict(
+        emg_source=ScriptedSource("emg", EMG_NAMES, 100.0, t, e, clock),
+        angle_source=ScriptedSource("ang", ANGLE_NAMES, 100.0, t, a, clock),
+        emg_stage=PassThrough(EMG_NAMES),
+        model=default_model(),
+        assistance=RatioAssistance(DOF_NAMES),
+        clock=clock,
+        config=LoopConfig(command_path="compiled"),
+    )
+    args.update(kw)
+    return RealtimeLoop(**args)
+
+
+def test_compiled_path_names_what_it_cannot_run():
+    from nmbc.runtime import MonotonicClock
+
+    with pytest.raises(ConfigError, match="real clock"):
+        _loop()
+    with pytest.raises(ConfigError, match="RatioAssistance"):
+        _loop(clock=MonotonicClock())
+    dofs = tuple(DOF_NAMES)
+    assistance = components.build_assistance(
+        dofs, support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
+    )
+    with pytest.raises(ConfigError, match=r"LSL outlet.*ListSink"):
+        _loop(clock=MonotonicClock(), assistance=assistance, command_sink=ListSink("cmd", dofs))
+    with pytest.raises(ConfigError, match="command_path"):
+        LoopConfig(command_path="numba")
+
+
+CHANNELS = ("soleus_r", "med_gas_r", "lat_gas_r", "tib_ant_r")
+COORDS = ("ankle_angle_r", "knee_angle_r")
+
+
+class _NanAfter(FirstOrderModel):
+    """The double, whose estimate turns NaN from frame ``k`` on."""
+
+    def __init__(self, k: int) -> None:
+        super().__init__(
+            CHANNELS,
+            COORDS,
+            ("ankle_angle_r", "knee_angle_r"),
+            weights=np.array([[-300.0, -60.0, -60.0, 50.0], [0.0, 20.0, 20.0, 0.0]]),
+            stiffness=np.array([[-10.0, 0.0], [0.0, -2.0]]),
+            record_calls=False,
+        )
+        self.k, self.n = k, 0
+
+    def step(self, excitations, angles, dt):
+        self.n += 1
+        out = super().step(excitations, angles, dt)
+        return out * math.nan if self.n > self.k else out
+
+
+def _slewed(target: np.ndarray, step: float) -> np.ndarray:
+    out, prev = np.empty_like(target), 0.0
+    for i, x in enumerate(target):
+        prev += float(np.clip(x - prev, -step, step))
+        out[i] = prev
+    return out
+
+
+@pytest.mark.lsl
+@pytest.mark.usefixtures("lsl_ok")
+def test_compiled_run_over_lsl_follows_the_estimate_and_latches_a_nan(walk36, tmp_path):
+    from nmbc.runtime import SafetyConfig
+
+    trial = load_trial(walk36).window(0, 3.0)
+    assistance = components.build_assistance(
+        ("ankle_angle_r",), support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
+    )
+    run = run_replay(
+        trial,
+        _NanAfter(200),  # 2 s of frames, then NaN
+        assistance,
+        tmp_path,
+        loop_config=LoopConfig(command_path="compiled"),
+        safety=SafetyConfig(watchdog_s=0.5),  # a computation test (see test_e2e.py)
+        export=False,
+    )
+    rep = run.report
+    assert rep.extra["command_path"] == "compiled"
+    assert rep.model_updates == trial.n_frames  # every frame estimated once
+    assert [f.cause for f in rep.faults] == [FaultCause.ESTIMATE_NONFINITE]
+    assert rep.tripped_at_end
+    assert rep.ticks > 2500 and rep.tick.p50 < 200e-6
+    rec = read_recording(run.recording_dir)
+    cmd = rec["command"]
+    c = cmd.values[:, 0]
+    assert np.all(np.abs(c) <= 40.0)
+    assert np.max(np.abs(np.diff(c))) <= 1.0 + 1e-12  # 1000 N·m/s at 1 kHz
+    assert np.all(np.diff(cmd.clock) > 0)  # one row per tick, in order
+    # Before the NaN: 0.3 × the newest estimate (zero-order hold), slew-limited.
+    bio = rec["torque_biological"]
+    t_nan = rep.faults[0].time
+    finite = np.isfinite(bio.values[:, 0])
+    idx = np.searchsorted(bio.clock[finite], cmd.clock, side="right") - 1
+    live = (idx >= 0) & (cmd.clock < t_nan)
+    target = np.clip(0.3 * bio.values[finite, 0][idx[live]], -40.0, 40.0)
+    assert np.min(target) < -10.0
+    # Compare from the first estimate on, after the slew from rest has caught up (0.2 s).
+    first = np.argmax(live)
+    ok = cmd.clock[live] > cmd.clock[first] + 0.2
+    err = c[live][ok] - _slewed(target, 1.0)[ok]
+    assert np.sqrt(np.mean(err**2)) < 1.0
+    # After the fault: ramped to zero within limit / rate + a few ms, and zero from then on.
+    after = cmd.clock > t_nan + 40.0 / 1000.0 + 0.01
+    assert after.sum() > 100 and np.all(c[after] == 0.0)
