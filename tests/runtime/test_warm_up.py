@@ -66,7 +66,7 @@ def _run(warm_up_s: float, nan_at: int | None = 120, extra=None):
     model = TryStepModel(default_model())
     loop, _clock, cmd, bio, _assistance = build(ang=(t, a), model=model)
     loop.config = LoopConfig(warm_up_s=warm_up_s)
-    loop._warmers = loop._collect_warmers() + list(extra or [])
+    loop._warmers = loop._collect_warmers()[0] + list(extra or [])
     report = loop.run(duration=1.5)
     return report, cmd, bio, model, loop
 

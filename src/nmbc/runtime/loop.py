@@ -420,47 +420,62 @@ class RealtimeLoop:
         self._next_model_time = -math.inf
         self.status: LoopStatus | None = None
         self.last_reset: tuple[float, bool, str] | None = None
-        self._warmers = self._collect_warmers()
+        self._warmers, self._input_warmers = self._collect_warmers()
         if self.config.command_path == "compiled":
             self._compile_command_path()
         if self.config.gc_freeze:
             gc.collect()  # now, before the run, rather than when run() starts
 
     # ------------------------------------------------------------------ setup
-    def _collect_warmers(self) -> list[Any]:
-        """The calls :meth:`warm_up` makes: each touches a stage's code on scratch data."""
-        warmers: list[Any] = []
-        for obj in (
+    def _collect_warmers(self) -> tuple[list[Any], list[Any]]:
+        """The calls :meth:`warm_up` makes (each touches a stage's code on scratch data), and
+        those of them that belong to the input part of a tick (:meth:`tick_inputs`)."""
+        inputs_rec = ("emg", "angles", "excitations", "torque_biological")
+        input_objs = (
             self.emg_source,
             self.angle_source,
             self.emg_stage,
+            self.biological_sink,
+            self.safety,
+            *(r for k, r in self._rec.items() if k in inputs_rec),
+        )
+        command_objs = (
             self.assistance,
             self.actuator,
-            self.biological_sink,
             self.command_sink,
             self.actuator_sink,
-            self.safety,
-            *self._rec.values(),
-        ):
-            f = getattr(obj, "warm_up", None) if obj is not None else None
-            if callable(f):
-                warmers.append(f)
+            *(r for k, r in self._rec.items() if k not in inputs_rec),
+        )
+        inputs: list[Any] = []
+        warmers: list[Any] = []
+        for objs, also in ((input_objs, inputs), (command_objs, None)):
+            for obj in objs:
+                f = getattr(obj, "warm_up", None) if obj is not None else None
+                if callable(f):
+                    warmers.append(f)
+                    if also is not None:
+                        also.append(f)
         # The model: a frame computed and not committed (``try_step``), on the last inputs.
         try_step = getattr(self.model, "try_step", None)
         if callable(try_step):
             dt = self._model_dt_nominal
             dt = 0.01 if dt != dt else dt
             exc, ang = self._exc_for_model, self._ang_for_model
-            warmers.append(lambda: try_step(exc, ang, dt))
+
+            def model_warm_up() -> None:
+                try_step(exc, ang, dt)
+
+            warmers.append(model_warm_up)
+            inputs.append(model_warm_up)
         # The guard and the statistics: twins of the same classes.
         guard = CommandGuard(len(self.dof_names), self.guard.limit, self.guard.rate_limit, 1.0)
         stats = DurationStats()
         zero = self._zero_target
         warmers.append(lambda: guard.step(zero))
         warmers.append(lambda: stats.add(1e-5))
-        return warmers
+        return warmers, inputs
 
-    def warm_up(self) -> None:
+    def warm_up(self, inputs_only: bool = False) -> None:
         """Run each stage's code on scratch data, changing no state of the run.
 
         Called in the idle time before each tick (``LoopConfig.warm_up_s``): after a sleep,
@@ -468,15 +483,17 @@ class RealtimeLoop:
         (caches and TLB were taken by other work), and a tick makes tens of such calls. A
         stage takes part by having a ``warm_up()`` method (sources, sinks, recorder streams,
         the assistance and the simulated actuator have one); the model by having
-        ``try_step`` (a frame computed, not committed). A warm-up that raises is dropped and
-        logged once: it must never stop the loop.
+        ``try_step`` (a frame computed, not committed). ``inputs_only``: only the stages of
+        :meth:`tick_inputs` (the compiled command path's input thread). A warm-up that raises
+        is dropped and logged once: it must never stop the loop.
         """
-        for f in self._warmers:
+        for f in tuple(self._input_warmers if inputs_only else self._warmers):
             try:
                 f()
             except Exception:
                 log.exception("warm-up call %r failed; dropped", f)
                 self._warmers = [g for g in self._warmers if g is not f]
+                self._input_warmers = [g for g in self._input_warmers if g is not f]
 
     def _open_recording(self, recorder: RecordingWriter) -> None:
         e, a = self.emg_source, self.angle_source
@@ -1164,6 +1181,8 @@ class RealtimeLoop:
                 armed = False
                 next_status = start
                 t_next = clock.now()
+                warm = min(cfg.warm_up_s, 0.5 * self.period)
+                spin_until = getattr(clock, "spin_until", clock.sleep_until)
                 last_updates = -1
                 last_angle_ts = -math.inf
                 while i_[cmdk.I_DONE] == 0:
@@ -1219,10 +1238,15 @@ class RealtimeLoop:
                         next_status = now + cfg.status_interval_s
                     t_next += self.period
                     rest = t_next - clock.now()
-                    if rest > 0.0:
-                        time.sleep(rest)
-                    else:
+                    if rest <= 0.0:  # late: the next input tick at once, then on the grid
                         t_next -= rest
+                    elif warm > 0.0 and rest > warm:
+                        # As in the Python path: the model's frames are this thread's work.
+                        time.sleep(rest - warm)
+                        self.warm_up(inputs_only=True)
+                        spin_until(t_next)
+                    else:
+                        time.sleep(rest)
                     if not thread.is_alive() and i_[cmdk.I_DONE] == 0:  # pragma: no cover
                         break
                 thread.join(timeout=2.0)
