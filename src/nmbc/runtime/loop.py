@@ -108,6 +108,12 @@ class LoopConfig:
         assistance and simulated actuator (``components.build_assistance`` /
         ``build_actuator``), LSL outlets (or none) and the real clock; the arithmetic is the
         same.
+    compiled_spin_s
+        The compiled command thread wakes this long before each deadline and busy-waits the
+        rest (at most half a period). A vCPU that is busy is not taken away by the
+        hypervisor as readily as one that sleeps: in four interleaved pairs of runs, 500 µs
+        missed 0.16-0.34 % of deadlines where 100 µs missed 0.09-1.14 % (one run of each
+        with a noisy machine: 3-4 %). Costs half a core.
     """
 
     rate_hz: float = 1000.0
@@ -121,6 +127,7 @@ class LoopConfig:
     discard_backlog: bool = True
     warm_up_s: float = 300e-6
     command_path: str = "python"
+    compiled_spin_s: float = 500e-6
 
     def __post_init__(self) -> None:
         if self.command_path not in ("python", "compiled"):
@@ -137,6 +144,8 @@ class LoopConfig:
             )
         if self.max_model_steps_per_tick < 1:
             raise ConfigError("max_model_steps_per_tick must be at least 1")
+        if not (math.isfinite(self.compiled_spin_s) and self.compiled_spin_s >= 0.0):
+            raise ConfigError(f"compiled_spin_s must be >= 0, got {self.compiled_spin_s}")
         if not (math.isfinite(self.warm_up_s) and self.warm_up_s >= 0.0):
             raise ConfigError(f"warm_up_s must be a number >= 0, got {self.warm_up_s}")
 
@@ -1060,7 +1069,7 @@ class RealtimeLoop:
         rows, cols = 4096, cmdk.R_CMD + 2 * n
         buf, i_, f, ring = cmdk.new_shared(rows, cols)
         f[cmdk.F_PERIOD] = self.period
-        f[cmdk.F_SPIN] = min(max(float(self.clock.spin_s), 20e-6), 0.5 * self.period)
+        f[cmdk.F_SPIN] = min(self.config.compiled_spin_s, 0.5 * self.period)
         f[cmdk.F_LIMIT] = self.guard.limit
         f[cmdk.F_MAX_STEP] = self.guard.max_step
         safety = self.safety_config
