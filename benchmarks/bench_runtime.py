@@ -16,7 +16,9 @@ shared files into a temporary folder; ``NMBC_BENCH_SUBJECT`` names another subje
 ``nmbc.model`` or the shared files, a stand-in with the model protocol (first-order activation +
 linear torque, tests/runtime/doubles.py), said so in the output. The ``fifo+act`` row is what
 ``nmbc run --simulate-actuator`` runs: real assistance (``nmbc.control``) and the simulated
-actuator each tick. The machine is shared: figures vary with what else runs; each is a median
+actuator each tick; the ``compiled`` row is the same with ``LoopConfig(command_path="compiled")``
+(the command part of each tick compiled, in its own thread: what ``nmbc run`` uses by default).
+The machine is shared: figures vary with what else runs; each is a median
 over repeats.
 """
 

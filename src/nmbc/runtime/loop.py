@@ -1192,6 +1192,8 @@ class RealtimeLoop:
                 t_next = clock.now()
                 warm = min(cfg.warm_up_s, 0.5 * self.period)
                 spin_until = getattr(clock, "spin_until", clock.sleep_until)
+                recorder = self.recorder
+                next_kick = start
                 last_updates = -1
                 last_angle_ts = -math.inf
                 while i_[cmdk.I_DONE] == 0:
@@ -1239,6 +1241,11 @@ class RealtimeLoop:
                     if self.safety.tripped and i_[cmdk.I_RESET] == 0:
                         i_[cmdk.I_TRIPPED] = 1
                     read = self._drain(ring, i_, read, n)
+                    if recorder is not None and now >= next_kick:
+                        # As in the Python path: the writer takes the GIL now, between two
+                        # input ticks, not in the middle of a model step.
+                        recorder.kick()
+                        next_kick = now + recorder.flush_interval
                     self.ticks, self.missed = int(i_[cmdk.I_TICKS]), int(i_[cmdk.I_MISSED])
                     self.skipped = int(i_[cmdk.I_SKIPPED])
                     self.guard.command[:] = setup["cmd"]
