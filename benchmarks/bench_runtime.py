@@ -316,6 +316,14 @@ def bench_timing(seconds: float, repeats: int) -> None:
         missed = ", ".join(f"{r['missed_percent']:.2f}" for r in runs)
         late = ", ".join(f"{r['replay_late_max_ms']:.1f}" for r in runs)
         print(f"{'':34s} (missed % per run: {missed}; replay's latest push, ms: {late})")
+        cpu = ", ".join(
+            f"{r['model_compute_cpu']['p99_us']:.0f}" for r in runs if "model_compute_cpu" in r
+        )
+        if cpu:
+            wall = ", ".join(f"{r['model_compute']['p99_us']:.0f}" for r in runs)
+            print(
+                f"{'':34s} (model step p99 per run, µs: wall {wall}; CPU time of the thread {cpu})"
+            )
         floors = [r["floor"] for r in runs if r.get("floor")]
         if floors:
             fl = ", ".join(f"{f['missed_percent']:.2f}" for f in floors)

@@ -412,6 +412,7 @@ class RealtimeLoop:
 
         self.tick_stats = DurationStats()
         self.model_stats = DurationStats()
+        self.model_cpu_stats = DurationStats()
         self.latency_stats = DurationStats()
         self.wake_stats = DurationStats()
         self.ticks = 0
@@ -763,6 +764,7 @@ class RealtimeLoop:
         np.take(exc, self._exc_idx, out=self._exc_for_model)
         np.take(angles, self._ang_idx, out=self._ang_for_model)
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         try:
             torques = np.asarray(
                 self.model.step(self._exc_for_model, self._ang_for_model, dt), dtype=float
@@ -781,6 +783,9 @@ class RealtimeLoop:
             )
             return
         self.model_stats.add(time.perf_counter() - t0)
+        # CPU time of this thread too: the wall time above also counts time the thread did
+        # not run (preempted, or the VM's CPU taken by the hypervisor).
+        self.model_cpu_stats.add(time.thread_time() - c0)
         self.model_updates += 1
         ok = self.safety.check_estimate(self.model.dof_names, torques, t_sample, now)
         if self.biological_sink is not None:
@@ -1002,6 +1007,7 @@ class RealtimeLoop:
             resets=self.resets,
             stale_emg_frames=self.stale_emg_frames,
             discarded_at_start=discarded,
+            extra={"model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us")},
         )
         if self.recorder is not None:
             self.recorder.event("stop", end, reason=report.stopped_by)
@@ -1314,7 +1320,11 @@ class RealtimeLoop:
             resets=self.resets,
             stale_emg_frames=self.stale_emg_frames,
             discarded_at_start=discarded,
-            extra={"command_path": "compiled", "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS])},
+            extra={
+                "command_path": "compiled",
+                "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS]),
+                "model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us"),
+            },
         )
         if self.recorder is not None:
             self.recorder.event("stop", end, reason=report.stopped_by)
