@@ -304,8 +304,12 @@ def run_command(
     if command_path not in ("auto", "compiled", "python"):
         raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
     if command_path == "auto":
-        compilable = hasattr(assistance, "compiled_parts") and (
-            actuator is None or hasattr(actuator, "compiled_parts")
+        import platform
+
+        compilable = (
+            platform.machine().lower() in ("x86_64", "amd64")
+            and hasattr(assistance, "compiled_parts")
+            and (actuator is None or hasattr(actuator, "compiled_parts"))
         )
         command_path = "compiled" if compilable else "python"
     log.info("command path: %s", command_path)

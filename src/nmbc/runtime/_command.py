@@ -22,7 +22,8 @@ between two increments of ``I_SEQ`` (odd while writing; the kernel re-reads unti
 same even value before and after: a seqlock). Every access is a plain aligned 8-byte load or
 store, which both x86-64 and ARM64 make whole; x86-64 (total store order) also keeps them in
 program order, which the seqlock and the ring's head need. On a weakly ordered CPU (ARM64)
-explicit fences would be needed on both sides: not done, so this path is for x86-64. Flags the Python side sets: ``I_TRIPPED`` (latch the command to
+explicit fences would be needed on both sides: not done, so this path is for x86-64 (the
+loop refuses other machines). Flags the Python side sets: ``I_TRIPPED`` (latch the command to
 zero), ``I_STOP`` (ramp to zero and return), ``I_RESET`` (clear the assistance's latched faults
 and ``I_TRIPPED``, after the safety monitor accepted a reset). The kernel reports an assistance
 fault in ``I_FAULT`` (side × 16 + code).

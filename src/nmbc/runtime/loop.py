@@ -1019,8 +1019,15 @@ class RealtimeLoop:
     def _compiled_setup(self) -> dict[str, Any]:
         """What :func:`nmbc.runtime._command.command_loop` needs, or a ConfigError naming the
         stage that cannot run compiled."""
+        import platform
+
         from nmbc.runtime import _command as cmdk
 
+        if platform.machine().lower() not in ("x86_64", "amd64"):
+            raise ConfigError(
+                "command_path='compiled' relies on x86-64's store order (nmbc.runtime._command); "
+                f"this machine is {platform.machine()}: use command_path='python'"
+            )
         n = len(self.dof_names)
         if n > cmdk.N_MAX_DOFS:
             raise ConfigError(f"command_path='compiled' takes at most {cmdk.N_MAX_DOFS} DOFs")
