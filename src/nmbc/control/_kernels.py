@@ -257,6 +257,20 @@ def _plant_tick(pp, ad, bd, cbar, dbar, x, command, joint_speed, out3):
 
 # ---- closed loop -----------------------------------------------------------------------------
 @jit
+def _queue_command(pending, u):
+    """Queue command ``u`` behind the ``pending`` ones (the drive's delay, in ticks) and return
+    the command due now (``u`` itself without a delay)."""
+    nd = pending.shape[0]
+    if nd == 0:
+        return u
+    applied = pending[0]
+    for j in range(nd - 1):
+        pending[j] = pending[j + 1]
+    pending[nd - 1] = u
+    return applied
+
+
+@jit
 def _closed_loop_tick(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_speed, out3):
     """One tick of the device: measure, control, queue the command, advance the plant.
 
@@ -264,17 +278,8 @@ def _closed_loop_tick(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joi
     ``SeaPlant.advance`` (the same kernels, in one call). Returns the spring torque measured
     after the tick (N·m); ``out3`` as in :func:`_plant_tick`.
     """
-    y = _measure(pp, x)
-    u = _controller_step(cp, cs, reference, y)
-    nd = pending.shape[0]
-    if nd > 0:
-        applied = pending[0]
-        for j in range(nd - 1):
-            pending[j] = pending[j + 1]
-        pending[nd - 1] = u
-    else:
-        applied = u
-    _plant_tick(pp, ad, bd, cbar, dbar, x, applied, joint_speed, out3)
+    u = _controller_step(cp, cs, reference, _measure(pp, x))
+    _plant_tick(pp, ad, bd, cbar, dbar, x, _queue_command(pending, u), joint_speed, out3)
     return _measure(pp, x)
 
 
@@ -289,7 +294,6 @@ def _simulate(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_angle
     """
     n = reference.shape[0]
     fs = pp[P_FS]
-    nd = pending.shape[0]
     tmp = np.empty(3)
     for i in range(n):
         out[0, i] = pp[P_K] * x[0]
@@ -297,13 +301,7 @@ def _simulate(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_angle
         out[1, i] = y
         u = _controller_step(cp, cs, reference[i], y)
         out[2, i] = u
-        if nd > 0:
-            applied = pending[0]
-            for j in range(nd - 1):
-                pending[j] = pending[j + 1]
-            pending[nd - 1] = u
-        else:
-            applied = u
+        applied = _queue_command(pending, u)
         v = (joint_angle[i + 1] - joint_angle[i]) * fs
         out[4, i] = x[1]
         _plant_tick(pp, ad, bd, cbar, dbar, x, applied, v, tmp)
