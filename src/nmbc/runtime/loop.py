@@ -632,7 +632,9 @@ class RealtimeLoop:
         # 4. Reset requests, then the command.
         if self._reset_requested:
             self._reset_requested = False
-            self._do_reset(now)
+            if self._do_reset(now):
+                self.assistance.reset()
+                self._assist_tripped = False
         if self._stop_requested is None:
             # While stopping the command goes to zero anyway, and sources that end (the end of
             # a replay, an amplifier switched off first) are expected to fall silent.
@@ -797,16 +799,17 @@ class RealtimeLoop:
             self._have_estimate = True
             self._estimate_input_time = newest_input
 
-    def _do_reset(self, now: float) -> None:
+    def _do_reset(self, now: float) -> bool:
+        """Ask the safety monitor for a reset; record and log it; returns whether it was done
+        (the caller then resets the assistance: its objects or the compiled loop's state)."""
         ok, reason = self.safety.reset(now)
         self.last_reset = (now, ok, reason)
         if ok:
-            self.assistance.reset()
-            self._assist_tripped = False
             self.resets += 1
         if self.recorder is not None:
             self.recorder.event("reset", now, done=ok, reason=reason)
         log.info("fault reset %s: %s", "done" if ok else "refused", reason)
+        return ok
 
     # -------------------------------------------------------------------- run
     @contextlib.contextmanager
@@ -929,12 +932,7 @@ class RealtimeLoop:
                     t_wake = clock.now()
                     self.wake_stats.add(t_wake - t_next)
                     if not armed:
-                        counts = self.safety.stream_counts()
-                        if all(c["samples"] > 0 for c in counts.values()) or (
-                            t_wake - start >= cfg.startup_timeout_s
-                        ):
-                            self.safety.arm(t_wake)
-                            armed = True
+                        armed = self._arm_when_ready(t_wake, start)
                     if duration is not None and t_wake - start >= duration:
                         self.request_stop("duration")
                     if self._stop_requested is not None and stop_time is None:
@@ -978,6 +976,21 @@ class RealtimeLoop:
             raise
         if close:
             self._close()
+        extra = {"model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us")}
+        return self._finish(start, end, ramp_down, discarded, extra, close=close)
+
+    def _finish(
+        self,
+        start: float,
+        end: float,
+        ramp_down: float,
+        discarded: int,
+        extra: dict[str, Any],
+        *,
+        close: bool,
+    ) -> LoopReport:
+        """The run's report, with the stop recorded (and the recording closed with it)."""
+        cfg = self.config
         elapsed = max(end - start, 1e-12)
         mode = (
             "each joint-angle frame"
@@ -1007,13 +1020,24 @@ class RealtimeLoop:
             resets=self.resets,
             stale_emg_frames=self.stale_emg_frames,
             discarded_at_start=discarded,
-            extra={"model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us")},
+            extra=extra,
         )
         if self.recorder is not None:
             self.recorder.event("stop", end, reason=report.stopped_by)
             if close:
                 self.recorder.close(summary=report.to_dict())
         return report
+
+    def _arm_when_ready(self, now: float, start: float) -> bool:
+        """Start the watchdog once every input has sent a sample (or after
+        ``startup_timeout_s``); returns whether it is armed."""
+        counts = self.safety.stream_counts()
+        if all(c["samples"] > 0 for c in counts.values()) or (
+            now - start >= self.config.startup_timeout_s
+        ):
+            self.safety.arm(now)
+            return True
+        return False
 
     # ------------------------------------------------------- compiled command path
     def _compiled_setup(self) -> dict[str, Any]:
@@ -1212,12 +1236,7 @@ class RealtimeLoop:
                 while i_[cmdk.I_DONE] == 0:
                     now = clock.now()
                     if not armed:
-                        counts = self.safety.stream_counts()
-                        if all(c["samples"] > 0 for c in counts.values()) or (
-                            now - start >= cfg.startup_timeout_s
-                        ):
-                            self.safety.arm(now)
-                            armed = True
+                        armed = self._arm_when_ready(now, start)
                     if duration is not None and now - start >= duration:
                         self.request_stop("duration")
                     if self._stop_requested is not None and not stop_flagged:
@@ -1230,15 +1249,9 @@ class RealtimeLoop:
                         last_updates, last_angle_ts = self.model_updates, self._latest_angle_ts
                     if self._reset_requested:
                         self._reset_requested = False
-                        ok, reason = self.safety.reset(now)
-                        self.last_reset = (now, ok, reason)
-                        if ok:
-                            i_[cmdk.I_RESET] = 1
+                        if self._do_reset(now):
+                            i_[cmdk.I_RESET] = 1  # the kernel clears the assistance's state
                             fault_reported = False
-                            self.resets += 1
-                        if self.recorder is not None:
-                            self.recorder.event("reset", now, done=ok, reason=reason)
-                        log.info("fault reset %s: %s", "done" if ok else "refused", reason)
                     if not stop_flagged:
                         self.safety.watchdog(now)
                     code = int(i_[cmdk.I_FAULT])
@@ -1301,43 +1314,12 @@ class RealtimeLoop:
             raise errors[0]
         if close:
             self._close()
-        elapsed = max(end - start, 1e-12)
-        report = LoopReport(
-            duration_s=elapsed,
-            ticks=self.ticks,
-            rate_hz=self.ticks / elapsed,
-            target_rate_hz=cfg.rate_hz,
-            missed_deadlines=self.missed,
-            missed_fraction=self.missed / max(1, self.ticks + self.skipped),
-            skipped_ticks=self.skipped,
-            tick=self.tick_stats.summary(),
-            model=self.model_stats.summary(),
-            latency=self.latency_stats.summary(),
-            wake_late=self.wake_stats.summary(),
-            model_updates=self.model_updates,
-            model_rate_hz=self.model_updates / elapsed,
-            model_mode="each joint-angle frame"
-            if cfg.model_rate_hz is None
-            else f"fixed {cfg.model_rate_hz:g} Hz",
-            samples=self.safety.stream_counts(),
-            faults=tuple(self.safety.faults),
-            tripped_at_end=self.safety.tripped,
-            stopped_by=self._stop_requested or "end",
-            ramp_down_s=float(f[cmdk.F_RAMP_DOWN]),
-            resets=self.resets,
-            stale_emg_frames=self.stale_emg_frames,
-            discarded_at_start=discarded,
-            extra={
-                "command_path": "compiled",
-                "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS]),
-                "model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us"),
-            },
-        )
-        if self.recorder is not None:
-            self.recorder.event("stop", end, reason=report.stopped_by)
-            if close:
-                self.recorder.close(summary=report.to_dict())
-        return report
+        extra = {
+            "command_path": "compiled",
+            "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS]),
+            "model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us"),
+        }
+        return self._finish(start, end, float(f[cmdk.F_RAMP_DOWN]), discarded, extra, close=close)
 
     def _start_inputs(self) -> int:
         """Drop the backlog (``discard_backlog``) and restart the watchdog; returns the count."""
