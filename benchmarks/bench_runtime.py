@@ -150,6 +150,7 @@ class Ratio:
 
 def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
     tag = uuid.uuid4().hex[:8]
+    realtime = strategy.startswith("fifo") or strategy == "compiled"  # SCHED_FIFO for the run
     dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle"))
     extra = {}
     assistance = Ratio(dofs, 0.3)
@@ -200,13 +201,13 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
         )
         # Wait for the first samples so the run measures streaming, not start-up.
         wait_for_samples((emg, ang), timeout=15.0)
-        if strategy.startswith("fifo") or strategy == "compiled":
+        if realtime:
             # Priority for the loop thread only; the recorder thread keeps normal priority.
             done = set_realtime_priority(10)
             if not done:
                 return {"skipped": "SCHED_FIFO refused"}
         rep = loop.run(duration=seconds)
-        if strategy.startswith("fifo") or strategy == "compiled":
+        if realtime:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         result = rep.to_dict()
     finally:
