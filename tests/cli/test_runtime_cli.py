@@ -55,6 +55,7 @@ def _main(capsys, *args: str) -> tuple[int, str]:
         (["--angle-units", "grad"], "--angle-units"),
         (["--model-rate", "5000"], "--model-rate"),
         (["--emg-map", "EMG1"], "--emg-map: expected LABEL=NAME"),
+        (["--command-path", "numba"], "--command-path must be auto, compiled or python"),
     ],
 )
 def test_run_bad_options(tmp_path, capsys, args, match):

@@ -199,6 +199,8 @@ def run_command(
     from nmbc.runtime.safety import SafetyConfig, load_safety_config
 
     _check_range(support_ratio, 0.0, 1.0, "--support-ratio")
+    if command_path not in ("auto", "compiled", "python"):
+        raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
     _check_range(limit, 1e-9, 100.0, "--limit", " N·m")
     _check_range(rate, 1.0, 10000.0, "--rate", " Hz")
     if not (math.isfinite(rate_limit) and rate_limit > 0):
@@ -301,8 +303,6 @@ def run_command(
                 "argv": sys.argv,
             },
         )
-    if command_path not in ("auto", "compiled", "python"):
-        raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
     if command_path == "auto":
         import platform
 
