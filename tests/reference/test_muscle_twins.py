@@ -156,3 +156,20 @@ def test_ceinms_trace_slope_matches_dense_fmm() -> None:
         y = 0.05 + 0.01 * np.sin(7 * t) + 1e-4 * RNG.standard_normal(n)
         got = kern._trace_slope(t, y, n, scratch)
         assert got == pytest.approx(ref.last_slope_fmm(t, y), rel=1e-8, abs=1e-10)
+
+
+def test_ceinms_trace_weights_give_the_dense_fmm_slope() -> None:
+    """The streaming step's shared weights (one set per frame for every muscle): the same end
+    slope as the dense FMM spline, zero on constants, exact on cubics (FMM reproduces them)."""
+    scratch = np.empty((4, kern.TRACE_SIZE))
+    w = np.empty(kern.TRACE_SIZE)
+    for n in range(2, kern.TRACE_SIZE + 1):
+        t = np.cumsum(RNG.uniform(0.008, 0.012, n))
+        y = 0.05 + 0.01 * np.sin(7 * t) + 1e-4 * RNG.standard_normal(n)
+        kern._trace_weights(t, n, scratch, w)
+        assert float(w[:n] @ y) == pytest.approx(ref.last_slope_fmm(t, y), rel=1e-8, abs=1e-10)
+        assert abs(w[:n].sum()) < 1e-9
+        cubic = 0.2 - 0.5 * t + 3.0 * t**2 - 4.0 * t**3
+        exact = -0.5 + 6.0 * t[-1] - 12.0 * t[-1] ** 2
+        if n >= 4:  # FMM's end conditions fit a cubic through four points
+            assert float(w[:n] @ cubic) == pytest.approx(exact, rel=1e-7, abs=1e-9)

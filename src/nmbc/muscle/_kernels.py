@@ -407,6 +407,70 @@ def _trace_slope(tt, ll, n, scratch):
     return dd[k] + h[k] * (rhs[k] + 2.0 * rhs[k + 1])
 
 
+@jit(error_model="numpy")
+def _trace_weights(tt, n, scratch, w):
+    """Weights ``w[:n]`` with ``Σ w[k] l[k]`` = :func:`_trace_slope` ``(tt, l, n)`` for any ``l``.
+
+    The FMM spline's end slope is linear in the lengths and its weights depend on the times
+    only; every muscle of a frame shares the times, so the streaming step computes the weights
+    once per frame (the adjoint of :func:`_trace_slope`'s tridiagonal solve) and each muscle's
+    slope is then a dot product. ``Σ w = 0`` and ``Σ w tt = 1``: pass lengths relative to any
+    of them (the step uses the newest) to keep round-off small. ``scratch``: ``(4, >= n)``.
+    """
+    for k in range(n):
+        w[k] = 0.0
+    if n <= 1:
+        return
+    if n == 2:
+        w[1] = 1.0 / (tt[1] - tt[0])
+        w[0] = -w[1]
+        return
+    h = scratch[0]
+    diag = scratch[1]
+    y = scratch[2]
+    g = scratch[3]
+    for k in range(n - 1):
+        h[k] = tt[k + 1] - tt[k]
+    for k in range(1, n - 1):
+        diag[k] = 2.0 * (h[k - 1] + h[k])
+    diag[0] = -h[0]
+    diag[n - 1] = -h[n - 2]
+    # slope = dd[n-2] + c·σ with c = h[n-2] (e[n-2] + 2 e[n-1]) and A σ = rhs, A symmetric:
+    # c·σ = y·rhs with A y = c (the same elimination as _trace_slope's).
+    for k in range(n):
+        y[k] = 0.0
+    y[n - 2] = h[n - 2]
+    y[n - 1] = 2.0 * h[n - 2]
+    for k in range(1, n):
+        t = h[k - 1] / diag[k - 1]
+        diag[k] -= t * h[k - 1]
+        y[k] -= t * y[k - 1]
+    y[n - 1] /= diag[n - 1]
+    for k in range(n - 2, -1, -1):
+        y[k] = (y[k] - h[k] * y[k + 1]) / diag[k]
+    # rhs[0] and rhs[n-1] (FMM ends, n > 3) are linear in the interior rhs[1..n-2]: fold them in.
+    for k in range(n):
+        g[k] = 0.0
+    for k in range(1, n - 1):
+        g[k] = y[k]
+    if n > 3:
+        c0 = h[0] * h[0] / (tt[3] - tt[0])
+        g[2] += y[0] * c0 / (tt[3] - tt[1])
+        g[1] -= y[0] * c0 / (tt[2] - tt[0])
+        c1 = -h[n - 2] * h[n - 2] / (tt[n - 1] - tt[n - 4])
+        g[n - 2] += y[n - 1] * c1 / (tt[n - 1] - tt[n - 3])
+        g[n - 3] -= y[n - 1] * c1 / (tt[n - 2] - tt[n - 4])
+    # Σ g[k] (dd[k] - dd[k-1]) + dd[n-2] = Σ_j dd[j] (g[j] - g[j+1]) + dd[n-2], g[0] = g[n-1] = 0;
+    # then dd[j] = (l[j+1] - l[j]) / h[j].
+    for j in range(n - 1):
+        coef = g[j] - g[j + 1]
+        if j == n - 2:
+            coef += 1.0
+        coef /= h[j]
+        w[j + 1] += coef
+        w[j] -= coef
+
+
 @jit(inline="always", error_model="numpy")
 def _stiff_length(lmt, a, lts, h, ceinms, shift):
     """Fibre length with a stiff tendon, thickness ``h = L_opt sin α_opt``: (length, status)."""
@@ -1017,7 +1081,17 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
             S_new[SS_U1, m] = S[SS_U1, m]
             S_new[SS_U2, m] = S[SS_U2, m]
         out[X_ACTIVATION, m] = _activation(e, P[P_SHAPE, m])
-    # Pass 2: muscle-tendon units.
+    # Pass 2: muscle-tendon units. CEINMS-RT's fibre velocity is the end slope of a spline
+    # through the trace (the stored points, oldest first, then the new one: at most
+    # TRACE_SIZE); the times are every muscle's, so the slope's weights are computed once.
+    keep = n_tr if n_tr < TRACE_SIZE else TRACE_SIZE - 1
+    off = n_tr - keep
+    weights = scratch[5]
+    if ceinms:
+        for k in range(keep):
+            scratch[4, k] = tr_t[off + k]
+        scratch[4, keep] = t_now
+        _trace_weights(scratch[4], keep + 1, scratch[:4], weights)
     for m in range(n_m):
         a = out[X_ACTIVATION, m]
         x = lengths[gidx[m]]
@@ -1046,15 +1120,10 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
                                                 damping, ceinms, opts[O_TENDON_CURVE], sets, bx,
                                                 cf, sz)  # fmt: skip
         if ceinms:
-            # Trace = stored points (oldest first) + the new one, at most TRACE_SIZE.
-            keep = n_tr if n_tr < TRACE_SIZE else TRACE_SIZE - 1
-            off = n_tr - keep
+            # Slope of the spline through the stored points and the new one (weights above).
+            v = 0.0
             for k in range(keep):
-                scratch[4, k] = tr_t[off + k]
-                scratch[5, k] = tr_l[m, off + k]
-            scratch[4, keep] = t_now
-            scratch[5, keep] = length
-            v = _trace_slope(scratch[4], scratch[5], keep + 1, scratch[:4])
+                v += weights[k] * (tr_l[m, off + k] - length)
         else:
             v = (length - l_prev) / dt if has_prev else 0.0
         force, eps, alpha, k = _mtu_output(x, a, length, v, st, fmax_s, lopt, lts, h, damping,
