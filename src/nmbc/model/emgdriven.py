@@ -876,6 +876,32 @@ class ModelStepper:
             self._pending = t_now
         return int(n_bad)
 
+    def compiled_parts(self) -> dict[str, Any] | None:
+        """The buffers compiled code steps this model on, or ``None`` if it cannot.
+
+        For the runtime's compiled path (``nmbc.runtime._command``), which calls the fused
+        frame kernel (``nmbc.model._kernels._frame``) on them itself: ``geometry`` (the
+        per-pose kernel's five arrays), ``out_of_range``, ``floats`` and ``ints`` (the packed
+        model state), ``time`` (s, committed so far) and ``write_back(time)`` to hand the
+        committed time back afterwards. ``None`` without the fused kernel or with the
+        stiffness output (it needs the previous pose, kept in Python).
+        """
+        if self._fused is None or self._stiffness:
+            return None
+
+        def write_back(time: float) -> None:
+            self._time = float(time)
+            self._pending = None
+
+        return {
+            "geometry": tuple(self._pose.packed),
+            "out_of_range": self._oor,
+            "floats": self._F,
+            "ints": self._I,
+            "time": self._time,
+            "write_back": write_back,
+        }
+
     def step(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
         """Advance one frame and commit; returns the joint torques ``(n_dofs,)`` N·m (a copy).
 

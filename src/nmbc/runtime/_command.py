@@ -39,8 +39,18 @@ import numpy as np
 
 from nmbc._numba import jit
 from nmbc.control import _kernels as ck
+from nmbc.model import _kernels as mk
+from nmbc.muscle._kernels import H_F_TQ, H_NDOF
 
-__all__ = ["command_loop", "command_tick", "load_position", "new_shared"]
+if mk.HAVE_FUSED:
+    _model_frame = mk._frame
+else:  # no geometry stage: no compiled model either (the loop steps it in Python)
+
+    @jit
+    def _model_frame(q, exc, dt, t_now, g0, g1, g2, g3, g4, oor, fb, ib, do_commit):
+        return 0, 0
+
+__all__ = ["command_loop", "command_tick", "estimate_gate", "load_position", "model_views", "new_shared"]
 
 # ---- shared float64 block -------------------------------------------------------------------
 F_EST_TIME = 0  # newest input time stamp of the published estimate, s
@@ -52,6 +62,10 @@ F_RAMP_LIMIT = 5  # longest ramp to zero after a stop request, s
 F_START = 6  # time of the first tick, s (written by the kernel)
 F_END = 7  # time the kernel returned, s
 F_RAMP_DOWN = 8  # stop request → zero command, s
+F_JUMP = 9  # largest change between two estimates before the gate refuses one, N·m
+F_MODEL_TIME = 10  # the model's committed time (its steps' dt summed), s
+F_MODEL_WARM = 11  # warm the model's code this often while waiting, s (0: never)
+F_MODEL_MARGIN = 12  # no model work closer than this to a deadline, s
 F_EST = 16  # 16..: estimated biological torque per commanded DOF, N·m
 N_MAX_DOFS = 8
 F_ANG = F_EST + N_MAX_DOFS  # the commanded joints' newest angles, rad
@@ -73,7 +87,30 @@ I_SKIPPED = 11
 I_HEAD = 12  # rows written into the ring so far
 I_PUSH_ERRORS = 13  # liblsl push calls that returned an error
 I_TS = 14  # 14, 15: the timespec clock_gettime fills (see below)
-I_N = 16
+I_JOB_WRITE = 16  # model frames the Python side has queued (the job ring's head)
+I_JOB_DONE = 17  # model frames the kernel has computed (their results are in the result ring)
+I_MODEL_FAULT = 18  # 0, or the gate's first refusal (GATE_NONFINITE, GATE_JUMP) since a reset
+I_HAS_LAST = 19  # the gate holds a previous estimate (cleared by a reset, as the monitor's)
+I_N = 24
+
+# ---- model jobs (Python → kernel) and results (kernel → Python), one row per frame ----------
+N_JOBS = 16
+J_T_SAMPLE = 0  # time stamp of the frame's angles, s
+J_DT = 1  # the frame's step, s
+J_NEWEST = 2  # newest input time stamp in the frame, s (for the latency)
+J_DATA = 3  # excitations (model order), then angles (rad, model order)
+Q_T_SAMPLE = 0
+Q_WALL = 1  # the step's wall time, s
+Q_CPU = 2  # the step's CPU time (this thread's), s
+Q_N_FAILED = 3  # muscles with a non-zero status
+Q_N_OUT = 4  # coordinates clamped to the geometry's range
+Q_GATE = 5  # GATE_OK, GATE_NONFINITE or GATE_JUMP
+Q_DONE = 6  # when the estimate was ready (and, if fit, handed to the command), s
+Q_NEWEST = 7  # the job's J_NEWEST
+Q_TORQUE = 8  # 8..: every model DOF, N·m
+GATE_OK = 0
+GATE_NONFINITE = 1
+GATE_JUMP = 2
 
 # ---- actuator interpolation state -----------------------------------------------------------
 AI_HAS_Q0 = 0
@@ -91,15 +128,20 @@ R_LATENCY_INPUT = 3  # newest input time of an estimate first used now, else NaN
 R_CMD = 4  # 4..4+n: command; then n actuator torques
 
 
-def new_shared(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One shared buffer and its three views: ``(buffer, ints, floats, ring)``.
+def new_shared(
+    rows: int, cols: int, job_cols: int = 1, result_cols: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One shared buffer and its three views: ``(buffer, ints, floats, ring)``; the model's
+    job and result rings (:data:`N_JOBS` rows of ``job_cols`` / ``result_cols``) follow the
+    command ring (:func:`model_views`).
 
     One allocation on purpose: the kernel passes a pointer into it to ``clock_gettime`` at
     least once per turn of every loop, so the compiler must assume the buffer can change
     there and reloads the flags the Python side sets (and completes the stores it reads),
     rather than keeping them in registers.
     """
-    buf = np.zeros(I_N + F_N + rows * cols, dtype=np.int64)
+    size = I_N + F_N + rows * cols + N_JOBS * (job_cols + result_cols)
+    buf = np.zeros(size, dtype=np.int64)
     ints, floats, ring = _views(buf, rows, cols)
     floats[F_EST_TIME] = -math.inf
     ring[:] = math.nan
@@ -114,6 +156,16 @@ def _views(buf, rows, cols):
     return ints, floats, ring
 
 
+@jit
+def model_views(buf, rows, cols, job_cols, result_cols):
+    """The job and result rings of a buffer from :func:`new_shared` (float64 views)."""
+    o = I_N + F_N + rows * cols
+    jobs = buf[o : o + N_JOBS * job_cols].view(np.float64).reshape(N_JOBS, job_cols)
+    o += N_JOBS * job_cols
+    results = buf[o : o + N_JOBS * result_cols].view(np.float64).reshape(N_JOBS, result_cols)
+    return jobs, results
+
+
 # ---- clocks (libc through ctypes, callable from compiled code) -------------------------------
 _libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
 # Pointers are passed as integers (``arr.ctypes.data``): the same register on x86-64 and ARM64.
@@ -124,6 +176,7 @@ _clock_nanosleep = ctypes.CFUNCTYPE(
     ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_size_t, ctypes.c_size_t
 )(ctypes.cast(_libc.clock_nanosleep, ctypes.c_void_p).value)
 _CLOCK_MONOTONIC = 1  # Linux; time.monotonic and LSL's local_clock use the same clock
+_CLOCK_THREAD_CPUTIME_ID = 3  # Linux
 _TIMER_ABSTIME = 1
 
 
@@ -154,6 +207,12 @@ def clock_functions():
 @jit
 def _now(gettime, ts):
     gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
+    return ts[0] + ts[1] * 1e-9
+
+
+@jit
+def _cpu_now(gettime, ts):
+    gettime(_CLOCK_THREAD_CPUTIME_ID, ts.ctypes.data)
     return ts[0] + ts[1] * 1e-9
 
 
@@ -258,6 +317,87 @@ def load_position(angles, q0, rel, target, pos, inc, intervals, ai):
 
 
 @jit
+def estimate_gate(torques, last, has_last, jump):
+    """``SafetyMonitor.check_estimate``'s decision on one estimate (N·m per model DOF).
+
+    Returns ``(gate, has_last)``: :data:`GATE_NONFINITE` (and no previous estimate kept) if a
+    torque is NaN or infinite; :data:`GATE_JUMP` if, against the previous one, the largest
+    change exceeds ``jump`` N·m; else :data:`GATE_OK`. ``last`` becomes this estimate unless
+    it was not finite. The kernel uses an estimate only if the gate passes it; the Python
+    side runs the monitor's own check on the same numbers, which records the fault (tests
+    check both agree).
+    """
+    nd = torques.shape[0]
+    for d in range(nd):
+        if not math.isfinite(torques[d]):
+            return GATE_NONFINITE, False
+    gate = GATE_OK
+    if has_last:
+        big = -1.0
+        for d in range(nd):
+            x = abs(torques[d] - last[d])
+            if x > big:
+                big = x
+        if big > jump:
+            gate = GATE_JUMP
+    for d in range(nd):
+        last[d] = torques[d]
+    return gate, True
+
+
+@jit
+def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
+               fb, ib, dof_idx, last, gettime, ts):  # fmt: skip
+    """Step the model on the oldest queued frame, gate the estimate and publish it to the
+    command (and the result to the Python side). Returns whether there was a frame."""
+    r = i_[I_JOB_DONE]
+    if i_[I_JOB_WRITE] <= r:
+        return False
+    row = jobs[r % N_JOBS]
+    for c in range(n_ch):
+        job_e[c] = row[J_DATA + c]
+    for c in range(n_c):
+        job_q[c] = row[J_DATA + n_ch + c]
+    dt = row[J_DT]
+    job_dt[0] = dt
+    t_model = f[F_MODEL_TIME] + dt
+    c0 = _cpu_now(gettime, ts)
+    t0 = _now(gettime, ts)
+    n_bad, n_out = _model_frame(job_q, job_e, dt, t_model, g0, g1, g2, g3, g4, oor, fb, ib, True)
+    t1 = _now(gettime, ts)
+    c1 = _cpu_now(gettime, ts)
+    f[F_MODEL_TIME] = t_model
+    o = ib[H_F_TQ]
+    nd = ib[H_NDOF]
+    torques = fb[o : o + nd]
+    gate, has_last = estimate_gate(torques, last, i_[I_HAS_LAST] != 0, f[F_JUMP])
+    i_[I_HAS_LAST] = 1 if has_last else 0
+    out = results[r % N_JOBS]
+    out[Q_T_SAMPLE] = row[J_T_SAMPLE]
+    out[Q_WALL] = t1 - t0
+    out[Q_CPU] = c1 - c0
+    out[Q_N_FAILED] = n_bad
+    out[Q_N_OUT] = n_out
+    out[Q_GATE] = gate
+    out[Q_DONE] = t1
+    out[Q_NEWEST] = row[J_NEWEST]
+    for d in range(nd):
+        out[Q_TORQUE + d] = torques[d]
+    if gate == GATE_OK:
+        for k in range(dof_idx.shape[0]):
+            f[F_EST + k] = torques[dof_idx[k]]
+        f[F_EST_TIME] = row[J_NEWEST]
+        i_[I_HAVE_EST] = 1
+    else:  # to zero at once; the Python side records the fault when it reads the result
+        i_[I_TRIPPED] = 1
+        if i_[I_MODEL_FAULT] == 0:
+            i_[I_MODEL_FAULT] = gate
+    _now(gettime, ts)  # a compiler barrier: the result is stored before the count moves
+    i_[I_JOB_DONE] = r + 1
+    return True
+
+
+@jit
 def _read_shared(gettime, f, i_, n, est, angles):
     """A consistent copy of the estimate and the angles (seqlock); returns the flags."""
     ts = i_[I_TS : I_TS + 2]
@@ -282,11 +422,29 @@ def command_loop(
     has_act, c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, p_theta, fs,
     q0, rel, target, pos, inc, intervals, ai, act_out,
     push, cmd_handle, act_handle, gettime, nanosleep,
+    has_model, n_ch, n_c, job_cols, result_cols, g0, g1, g2, g3, g4, oor, fb, ib, dof_idx,
 ):  # fmt: skip
     """The 1 kHz command loop; returns when a stop was requested and the command is zero
-    (or after ``F_RAMP_LIMIT``). Runs without the GIL (see the module's docstring)."""
+    (or after ``F_RAMP_LIMIT``). Runs without the GIL (see the module's docstring).
+
+    With ``has_model`` it also steps the model (``nmbc.model``'s fused frame kernel on the
+    stepper's own buffers ``g0``..``g4``, ``oor``, ``fb``, ``ib``) on the frames the Python
+    side queues, while it waits for a deadline (not closer to it than ``F_MODEL_MARGIN``) or
+    right after a tick, and between frames runs the same step uncommitted on the last frame
+    every ``F_MODEL_WARM`` while it spins: on the shared VM a step whose code and data were
+    last touched 10 ms before takes several times as long as a warm one.
+    """
     i_, f, ring = _views(buf, rows, cols)
+    jobs, results = model_views(buf, rows, cols, job_cols, result_cols)
     ts = i_[I_TS : I_TS + 2]
+    job_e = np.zeros(max(n_ch, 1))
+    job_q = np.zeros(max(n_c, 1))
+    job_dt = np.zeros(1)
+    last = np.zeros(max(ib[H_NDOF], 1)) if has_model else np.zeros(1)
+    have_frame = False  # job_e/job_q hold a frame to warm up on
+    warm_every = f[F_MODEL_WARM]
+    margin = f[F_MODEL_MARGIN]
+    last_warm = -math.inf
     n = cmd.shape[0]
     period = f[F_PERIOD]
     spin = f[F_SPIN]
@@ -307,8 +465,20 @@ def command_loop(
         wake = t_next - spin
         if wake - _now(gettime, ts) > 0.0:
             _sleep_until(nanosleep, sl, wake)
-        while _now(gettime, ts) < t_next:
-            pass
+        while True:
+            now = _now(gettime, ts)
+            if now >= t_next:
+                break
+            if has_model and t_next - now > margin:
+                if _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1,
+                              g2, g3, g4, oor, fb, ib, dof_idx, last, gettime, ts):  # fmt: skip
+                    have_frame = True
+                    last_warm = _now(gettime, ts)
+                elif have_frame and warm_every > 0.0 and now - last_warm >= warm_every:
+                    dt = job_dt[0]
+                    _model_frame(job_q, job_e, dt, f[F_MODEL_TIME] + dt, g0, g1, g2, g3, g4,
+                                 oor, fb, ib, False)  # fmt: skip
+                    last_warm = _now(gettime, ts)
         t_wake = _now(gettime, ts)
         if i_[I_RESET] != 0:
             for k in range(n):
@@ -316,6 +486,8 @@ def command_loop(
                     a_s[k, m] = 0.0
             i_[I_FAULT] = 0
             i_[I_TRIPPED] = 0
+            i_[I_MODEL_FAULT] = 0
+            i_[I_HAS_LAST] = 0  # as the safety monitor's reset forgets its last estimate
             i_[I_RESET] = 0
         stopping = i_[I_STOP] != 0
         if stopping and stop_time != stop_time:
@@ -366,6 +538,13 @@ def command_loop(
             t_next += behind * period
             i_[I_SKIPPED] += behind
             i_[I_MISSED] += behind
+        if has_model:  # the frames that came while the kernel slept or was too close
+            while t_next - _now(gettime, ts) > margin and _model_job(
+                i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
+                fb, ib, dof_idx, last, gettime, ts,
+            ):  # fmt: skip
+                have_frame = True
+                last_warm = _now(gettime, ts)
         if stopping:
             at_zero = True
             for k in range(n):

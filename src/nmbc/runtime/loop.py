@@ -114,6 +114,18 @@ class LoopConfig:
         hypervisor as readily as one that sleeps: in four interleaved pairs of runs, 500 µs
         missed 0.16-0.34 % of deadlines where 100 µs missed 0.09-1.14 % (one run of each
         with a noisy machine: 3-4 %). Costs half a core.
+    compiled_model
+        With ``command_path="compiled"`` and a model that offers its buffers
+        (``ModelStepper.compiled_parts``, the EMG-driven model): the command thread also
+        steps the model, on the frames this thread has pulled, checked and put through the
+        EMG stage, and uses each estimate at its next deadline once a gate with the safety
+        monitor's estimate check (finite, no jump) has passed it; this thread then records,
+        publishes and checks it. ``False``, a model without them or ``model_rate_hz``: the
+        model steps in this thread.
+    compiled_model_warm_s
+        While the command thread spins before a deadline it runs the model's step on the
+        last frame, uncommitted, this often (0: never): a step whose code and data were last
+        used a frame (10 ms) before took 3-8 times as long on the shared VM.
     """
 
     rate_hz: float = 1000.0
@@ -128,8 +140,14 @@ class LoopConfig:
     warm_up_s: float = 300e-6
     command_path: str = "python"
     compiled_spin_s: float = 500e-6
+    compiled_model: bool = True
+    compiled_model_warm_s: float = 50e-6
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.compiled_model_warm_s) and self.compiled_model_warm_s >= 0):
+            raise ConfigError(
+                f"compiled_model_warm_s must be a number >= 0, got {self.compiled_model_warm_s}"
+            )
         if self.command_path not in ("python", "compiled"):
             raise ConfigError(
                 f"command_path must be 'python' or 'compiled', got {self.command_path!r}"
@@ -425,11 +443,16 @@ class RealtimeLoop:
         self._stop_requested: str | None = None
         self._reset_requested = False
         self._model_error_logged = False
+        # The compiled path's model queue while it runs (None: the model steps here).
+        self._model_queue: dict[str, Any] | None = None
+        self.model_frames_dropped = 0
+        self.model_out_of_range = 0
         self._stage_errors_logged: set[str] = set()
         self._zero_target = np.zeros(len(self.dof_names))
         self._next_model_time = -math.inf
         self.status: LoopStatus | None = None
         self.last_reset: tuple[float, bool, str] | None = None
+        self._model_warmer: Any = None
         self._warmers, self._input_warmers = self._collect_warmers()
         if self.config.command_path == "compiled":
             self._compile_command_path()
@@ -477,6 +500,7 @@ class RealtimeLoop:
 
             warmers.append(model_warm_up)
             inputs.append(model_warm_up)
+            self._model_warmer = model_warm_up
         # The guard and the statistics: twins of the same classes.
         guard = CommandGuard(len(self.dof_names), self.guard.limit, self.guard.rate_limit, 1.0)
         stats = DurationStats()
@@ -765,6 +789,9 @@ class RealtimeLoop:
     ) -> None:
         np.take(exc, self._exc_idx, out=self._exc_for_model)
         np.take(angles, self._ang_idx, out=self._ang_for_model)
+        if self._model_queue is not None:
+            self._queue_model_frame(dt, t_sample, newest_input)
+            return
         t0 = time.perf_counter()
         c0 = time.thread_time()
         try:
@@ -788,6 +815,62 @@ class RealtimeLoop:
         # CPU time of this thread too: the wall time above also counts time the thread did
         # not run (preempted, or the VM's CPU taken by the hypervisor).
         self.model_cpu_stats.add(time.thread_time() - c0)
+        self._use_estimate(torques, t_sample, now, newest_input)
+
+    def _queue_model_frame(self, dt: float, t_sample: float, newest_input: float) -> None:
+        """The compiled path: hand the frame (``_exc_for_model``/``_ang_for_model``) to the
+        command thread, which steps the model (see :meth:`_collect_model_results`)."""
+        from nmbc.runtime import _command as cmdk
+
+        q = self._model_queue
+        assert q is not None
+        i_ = q["i"]
+        w = int(i_[cmdk.I_JOB_WRITE])
+        if w - q["read"] >= cmdk.N_JOBS:
+            # N_JOBS frames wait for the command thread or for their results to be read
+            # (slots are reused only then): it is stalled, so this frame is lost (counted; the
+            # estimate ages, and the assistance's input-age check zeroes the command).
+            self.model_frames_dropped += 1
+            return
+        row = q["jobs"][w % cmdk.N_JOBS]
+        row[cmdk.J_T_SAMPLE] = t_sample
+        row[cmdk.J_DT] = dt
+        row[cmdk.J_NEWEST] = newest_input
+        n_ch = self._exc_for_model.shape[0]
+        row[cmdk.J_DATA : cmdk.J_DATA + n_ch] = self._exc_for_model
+        row[cmdk.J_DATA + n_ch : cmdk.J_DATA + n_ch + self._ang_for_model.shape[0]] = (
+            self._ang_for_model
+        )
+        i_[cmdk.I_JOB_WRITE] = w + 1  # after the row: x86-64 keeps the stores in order
+
+    def _collect_model_results(self) -> None:
+        """The compiled path: the estimates the command thread made since the last call →
+        statistics, the safety monitor's check (which records a fault the kernel's gate has
+        already acted on), the biological outlet and the recording."""
+        from nmbc.runtime import _command as cmdk
+
+        q = self._model_queue
+        assert q is not None
+        done = int(q["i"][cmdk.I_JOB_DONE])
+        results, nd = q["results"], len(self.model.dof_names)
+        for r in range(q["read"], done):
+            row = results[r % cmdk.N_JOBS]
+            self.model_stats.add(float(row[cmdk.Q_WALL]))
+            self.model_cpu_stats.add(float(row[cmdk.Q_CPU]))
+            torques = row[cmdk.Q_TORQUE : cmdk.Q_TORQUE + nd].copy()
+            self.model_out_of_range = int(row[cmdk.Q_N_OUT])
+            self._use_estimate(
+                torques,
+                float(row[cmdk.Q_T_SAMPLE]),
+                float(row[cmdk.Q_DONE]),
+                float(row[cmdk.Q_NEWEST]),
+            )
+        q["read"] = done
+
+    def _use_estimate(
+        self, torques: np.ndarray, t_sample: float, now: float, newest_input: float
+    ) -> None:
+        """Check, publish and record one estimate; keep it for the command if it is fit."""
         self.model_updates += 1
         ok = self.safety.check_estimate(self.model.dof_names, torques, t_sample, now)
         if self.biological_sink is not None:
@@ -1103,8 +1186,30 @@ class RealtimeLoop:
             push = cmdk.lsl_push_function()
         except ImportError:  # no pylsl: no outlet either, the kernel never pushes
             push = cmdk.null_push_function()
+        model = self._compiled_model_parts()
+        n_ch, n_c = self._exc_for_model.shape[0], self._ang_for_model.shape[0]
+        nd = len(self.model.dof_names)
+        job_cols, result_cols = cmdk.J_DATA + n_ch + n_c, cmdk.Q_TORQUE + nd
         rows, cols = 4096, cmdk.R_CMD + 2 * n
-        buf, i_, f, ring = cmdk.new_shared(rows, cols)
+        buf, i_, f, ring = cmdk.new_shared(rows, cols, job_cols, result_cols)
+        jobs, results = cmdk.model_views(buf, rows, cols, job_cols, result_cols)
+        if model is None:  # typed placeholders: the kernel never steps them
+            geometry = (
+                np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
+                np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.zeros(1),
+            )  # fmt: skip
+            model = {
+                "geometry": geometry, "out_of_range": np.zeros(1, dtype=np.bool_),
+                "floats": np.zeros(1), "ints": np.zeros(cmdk.H_NDOF + 1, dtype=np.int64),
+                "time": 0.0, "write_back": None,
+            }  # fmt: skip
+            has_model = False
+        else:
+            has_model = True
+        f[cmdk.F_JUMP] = self.safety_config.estimate_jump_nm
+        f[cmdk.F_MODEL_TIME] = model["time"]
+        f[cmdk.F_MODEL_WARM] = self.config.compiled_model_warm_s
+        f[cmdk.F_MODEL_MARGIN] = 0.15 * self.period
         f[cmdk.F_PERIOD] = self.period
         f[cmdk.F_SPIN] = min(self.config.compiled_spin_s, 0.5 * self.period)
         f[cmdk.F_LIMIT] = self.guard.limit
@@ -1118,13 +1223,25 @@ class RealtimeLoop:
             act["p_dbar"], act["p_x"], act["p_pending"], act["p_out"], act["p_theta"],
             float(act["fs"]), act["q0"], act["rel"], act["target"], act["pos"], act["inc"],
             act["intervals"], act["ai"], act["act_out"], push, handles[0], handles[1],
-            *cmdk.clock_functions(),
+            *cmdk.clock_functions(), has_model, n_ch, n_c, job_cols, result_cols,
+            *model["geometry"], model["out_of_range"], model["floats"], model["ints"],
+            np.asarray(self._dof_idx, dtype=np.int64),
         )  # fmt: skip
         return {
             "args": args, "f": f, "i": i_, "ring": ring, "cmd": cmd, "n": n,
             "write_back": [w for w in (a_back, act["write_back"]) if w is not None],
-            "has_act": has_act,
+            "has_act": has_act, "has_model": has_model, "jobs": jobs, "results": results,
+            "model_write_back": model["write_back"], "outlet_args": 1 + next(k for k, a in enumerate(args) if a is push),
         }  # fmt: skip
+
+    def _compiled_model_parts(self) -> dict[str, Any] | None:
+        """The model's buffers for the compiled path to step it on, or ``None`` (the model
+        then steps in this thread): the stepper must offer them (``compiled_parts``) and the
+        model must run on the angle frames (no ``model_rate_hz``)."""
+        if not self.config.compiled_model or self.config.model_rate_hz is not None:
+            return None
+        parts = getattr(self.model, "compiled_parts", None)
+        return parts() if callable(parts) else None
 
     def _compile_command_path(self) -> None:
         """Check the stages and compile the command loop now (a first call inside the run
@@ -1133,7 +1250,8 @@ class RealtimeLoop:
 
         setup = self._compiled_setup()
         args = list(setup["args"])
-        args[-4] = args[-3] = 0  # no outlet: nothing is published
+        k = setup["outlet_args"]
+        args[k] = args[k + 1] = 0  # no outlet: nothing is published
         setup["i"][cmdk.I_STOP] = 1
         cmdk.command_loop(*args)
 
@@ -1142,9 +1260,10 @@ class RealtimeLoop:
 
         n = len(self.dof_names)
         i_[cmdk.I_SEQ] += 1  # odd: the kernel waits
-        f[cmdk.F_EST : cmdk.F_EST + n] = self._biological
-        f[cmdk.F_EST_TIME] = self._estimate_input_time
-        i_[cmdk.I_HAVE_EST] = 1 if self._have_estimate else 0
+        if self._model_queue is None:  # else the kernel makes and publishes the estimates
+            f[cmdk.F_EST : cmdk.F_EST + n] = self._biological
+            f[cmdk.F_EST_TIME] = self._estimate_input_time
+            i_[cmdk.I_HAVE_EST] = 1 if self._have_estimate else 0
         if self.actuator is not None and self._latest_angle_ts > -math.inf:
             f[cmdk.F_ANG : cmdk.F_ANG + n] = self._latest_angles[self._act_ang_idx]
             i_[cmdk.I_HAVE_ANG] = 1
@@ -1188,6 +1307,13 @@ class RealtimeLoop:
         if callable(prepare):
             prepare()
         discarded = self._start_inputs()
+        input_warmers = self._input_warmers
+        if setup["has_model"]:
+            # The model is the command thread's now: nothing here may touch its buffers.
+            self._model_queue = {
+                "i": i_, "jobs": setup["jobs"], "results": setup["results"], "read": 0,
+            }  # fmt: skip
+            self._input_warmers = [w for w in input_warmers if w is not self._model_warmer]
         prio = None
         if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO:
             prio = os.sched_getparam(0).sched_priority
@@ -1243,6 +1369,8 @@ class RealtimeLoop:
                         i_[cmdk.I_STOP] = 1
                         stop_flagged = True
                         log.info("stopping (%s): ramping the command to zero", self._stop_requested)
+                    if self._model_queue is not None:
+                        self._collect_model_results()
                     self.tick_inputs(now)
                     if self.model_updates != last_updates or self._latest_angle_ts != last_angle_ts:
                         self._publish_estimate(f, i_)
@@ -1293,6 +1421,10 @@ class RealtimeLoop:
                         break
                 thread.join(timeout=2.0)
                 read = self._drain(ring, i_, read, n)
+                if self._model_queue is not None:
+                    self._collect_model_results()
+                    if setup["model_write_back"] is not None and i_[cmdk.I_DONE] != 0:
+                        setup["model_write_back"](float(f[cmdk.F_MODEL_TIME]))
                 if prio is not None:
                     with contextlib.suppress(PermissionError, OSError):
                         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
@@ -1310,12 +1442,17 @@ class RealtimeLoop:
                 if self.recorder is not None:
                     self.recorder.close()
             raise
+        finally:
+            self._model_queue = None
+            self._input_warmers = input_warmers
         if errors:
             raise errors[0]
         if close:
             self._close()
         extra = {
             "command_path": "compiled",
+            "model_thread": "command" if setup["has_model"] else "inputs",
+            "model_frames_dropped": self.model_frames_dropped,
             "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS]),
             "model_compute_cpu": self.model_cpu_stats.summary().to_dict(1e6, "us"),
         }
