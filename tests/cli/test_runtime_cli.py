@@ -292,6 +292,8 @@ def test_run_real_model_with_simulated_actuator_then_sigterm(walk36, walk36_subj
     assert proc.returncode == 0, err
     report = json.loads(out)
     assert report["command_path"] == "compiled"  # what --command-path auto picks here
+    assert report["model_thread"] == "command"  # the EMG-driven model steps there too
+    assert report["model_frames_dropped"] == 0
     assert report["stopped_by"] == "SIGTERM"
     assert report["faults"] == [], report["faults"]
     assert report["ramp_down_s"] <= 40.0 / 1000.0 + 0.005  # limit / rate limit, plus a tick

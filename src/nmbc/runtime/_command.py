@@ -50,7 +50,15 @@ else:  # no geometry stage: no compiled model either (the loop steps it in Pytho
     def _model_frame(q, exc, dt, t_now, g0, g1, g2, g3, g4, oor, fb, ib, do_commit):
         return 0, 0
 
-__all__ = ["command_loop", "command_tick", "estimate_gate", "load_position", "model_views", "new_shared"]
+
+__all__ = [
+    "command_loop",
+    "command_tick",
+    "estimate_gate",
+    "load_position",
+    "model_views",
+    "new_shared",
+]
 
 # ---- shared float64 block -------------------------------------------------------------------
 F_EST_TIME = 0  # newest input time stamp of the published estimate, s

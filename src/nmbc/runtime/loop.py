@@ -446,7 +446,6 @@ class RealtimeLoop:
         # The compiled path's model queue while it runs (None: the model steps here).
         self._model_queue: dict[str, Any] | None = None
         self.model_frames_dropped = 0
-        self.model_out_of_range = 0
         self._stage_errors_logged: set[str] = set()
         self._zero_target = np.zeros(len(self.dof_names))
         self._next_model_time = -math.inf
@@ -858,7 +857,6 @@ class RealtimeLoop:
             self.model_stats.add(float(row[cmdk.Q_WALL]))
             self.model_cpu_stats.add(float(row[cmdk.Q_CPU]))
             torques = row[cmdk.Q_TORQUE : cmdk.Q_TORQUE + nd].copy()
-            self.model_out_of_range = int(row[cmdk.Q_N_OUT])
             self._use_estimate(
                 torques,
                 float(row[cmdk.Q_T_SAMPLE]),
@@ -1231,7 +1229,8 @@ class RealtimeLoop:
             "args": args, "f": f, "i": i_, "ring": ring, "cmd": cmd, "n": n,
             "write_back": [w for w in (a_back, act["write_back"]) if w is not None],
             "has_act": has_act, "has_model": has_model, "jobs": jobs, "results": results,
-            "model_write_back": model["write_back"], "outlet_args": 1 + next(k for k, a in enumerate(args) if a is push),
+            "model_write_back": model["write_back"],
+            "outlet_args": 1 + next(k for k, a in enumerate(args) if a is push),
         }  # fmt: skip
 
     def _compiled_model_parts(self) -> dict[str, Any] | None:
