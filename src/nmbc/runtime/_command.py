@@ -15,6 +15,13 @@ calls per tick, each 10-40 times slower after a sleep on the shared VM than warm
 GIL with the model's frames; compiled and GIL-free, a tick is a few µs and only the platform's
 own wake-up latency is left.
 
+With the EMG-driven model the kernel also steps the model (the fused frame kernel of
+``nmbc.model._kernels`` on the stepper's own buffers) on the frames the Python side queues in
+a job ring, and passes each estimate through :func:`estimate_gate` before the command uses it;
+results go back through a result ring (see :func:`command_loop`). Numba's on-disk cache checks
+only this file: after a change to a model, muscle or geometry kernel in a development checkout,
+delete ``nmbc/runtime/__pycache__/_command.*.nbi``.
+
 The arithmetic is the Python path's: :func:`command_tick` = ``Assistance.step`` per side +
 ``CommandGuard.step``; :func:`load_position` = ``SimulatedActuator._load_position`` (tests check
 both against the Python objects). Shared-state protocol: the Python side writes the estimate
