@@ -48,6 +48,7 @@ from nmbc.runtime.clock import set_realtime_priority  # noqa: E402
 from nmbc.runtime.components import ComponentMissingError, PassThroughStage  # noqa: E402
 from nmbc.runtime.lsl import open_sink, open_source  # noqa: E402
 from nmbc.runtime.recording import RecordingWriter, read_recording  # noqa: E402
+from nmbc.runtime.stats import DurationStats  # noqa: E402
 
 WALK36 = (
     Path(os.environ.get("NMBC_SHARED", ROOT.parent / "shared"))
@@ -210,6 +211,7 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
         if realtime:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         result = rep.to_dict()
+        result["_model_stats"] = loop.model_stats  # pooled over the runs below
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -305,7 +307,8 @@ def bench_timing(seconds: float, repeats: int) -> None:
                 for p in path:
                     v = v[p]
                 vals.append(v)
-            return float(np.median(vals))
+            # nan: a run without a value (no model step, e.g. its streams never came)
+            return float(np.nanmedian(vals)) if np.any(np.isfinite(vals)) else math.nan
 
         print(
             f"{label:34s} {med(['missed_percent']):9.3f} "
@@ -324,6 +327,15 @@ def bench_timing(seconds: float, repeats: int) -> None:
             wall = ", ".join(f"{r['model_compute']['p99_us']:.0f}" for r in runs)
             print(
                 f"{'':34s} (model step p99 per run, µs: wall {wall}; CPU time of the thread {cpu})"
+            )
+        pooled = DurationStats()
+        for r in runs:
+            pooled.merge(r["_model_stats"])
+        if pooled.count:
+            print(
+                f"{'':34s} (model step over all {pooled.count} steps of these runs, µs: "
+                f"p50 {pooled.percentile(50) * 1e6:.1f}, p99 {pooled.percentile(99) * 1e6:.1f}, "
+                f"max {pooled.max * 1e6:.0f}; target p99 ≤ 100)"
             )
         floors = [r["floor"] for r in runs if r.get("floor")]
         if floors:

@@ -34,3 +34,26 @@ def test_edges():
     assert s.percentile(0) == 0.0
     assert s.percentile(100) == 1e3
     assert s.summary().to_dict(1e6, "us")["max_us"] == 1e9
+
+
+def test_merge_pools_runs_as_one_set():
+    """Pooled runs: the same counts, mean, extremes and percentiles as one set fed every value
+    (and numpy's percentile of the concatenation, within the bin width)."""
+    rng = np.random.default_rng(3)
+    runs = [rng.lognormal(math.log(20e-6), 0.6, n) for n in (800, 650, 900)]
+    pooled, whole = DurationStats(), DurationStats()
+    for values in runs:
+        one = DurationStats()
+        for v in values:
+            one.add(float(v))
+            whole.add(float(v))
+        pooled.merge(one)
+    every = np.concatenate(runs)
+    assert pooled.count == whole.count == every.size
+    a, b = pooled.summary(), whole.summary()
+    assert (a.count, a.p50, a.p99, a.max) == (b.count, b.p50, b.p99, b.max)
+    assert a.mean == pytest.approx(b.mean, rel=1e-12)  # sums in another order
+    assert pooled.min == every.min() and pooled.max == every.max()
+    assert pooled.percentile(99.0) == pytest.approx(np.percentile(every, 99.0), rel=0.011)
+    with pytest.raises(ValueError, match="same low"):
+        pooled.merge(DurationStats(relative_width=0.02))

@@ -413,6 +413,28 @@ def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2
 
 
 @jit
+def _model_turn(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
+                fb, ib, dof_idx, last, gettime, ts, now, last_warm, warm_every):  # fmt: skip
+    """One piece of model work: the oldest queued frame, or a warm-up (the step on the last
+    frame, not committed) when ``warm_every`` has passed since the last step. A queued frame
+    whose step's code last ran more than ``4 warm_every`` ago (after a sleep) is preceded by a
+    warm-up: on the shared VM a cold step took twice as long at p50 and longer in the tail.
+    Returns the new ``last_warm``."""
+    warm = job_dt[0] > 0.0 and warm_every > 0.0 and now - last_warm >= warm_every
+    pending = i_[I_JOB_WRITE] > i_[I_JOB_DONE]
+    if pending and not (warm and now - last_warm >= 4.0 * warm_every):
+        _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4,
+                   oor, fb, ib, dof_idx, last, gettime, ts)  # fmt: skip
+        return _now(gettime, ts)
+    if warm:
+        dt = job_dt[0]
+        _model_frame(job_q, job_e, dt, f[F_MODEL_TIME] + dt, g0, g1, g2, g3, g4, oor, fb, ib,
+                     False)  # fmt: skip
+        return _now(gettime, ts)
+    return last_warm
+
+
+@jit
 def _read_shared(gettime, f, i_, n, est, angles):
     """A consistent copy of the estimate and the angles (seqlock); returns the flags."""
     ts = i_[I_TS : I_TS + 2]
@@ -454,9 +476,8 @@ def command_loop(
     ts = i_[I_TS : I_TS + 2]
     job_e = np.zeros(max(n_ch, 1))
     job_q = np.zeros(max(n_c, 1))
-    job_dt = np.zeros(1)
+    job_dt = np.zeros(1)  # 0 until a frame was stepped: nothing to warm up on before
     last = np.zeros(max(ib[H_NDOF], 1)) if has_model else np.zeros(1)
-    have_frame = False  # job_e/job_q hold a frame to warm up on
     warm_every = f[F_MODEL_WARM]
     margin = f[F_MODEL_MARGIN]
     last_warm = -math.inf
@@ -485,15 +506,10 @@ def command_loop(
             if now >= t_next:
                 break
             if has_model and t_next - now > margin:
-                if _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1,
-                              g2, g3, g4, oor, fb, ib, dof_idx, last, gettime, ts):  # fmt: skip
-                    have_frame = True
-                    last_warm = _now(gettime, ts)
-                elif have_frame and warm_every > 0.0 and now - last_warm >= warm_every:
-                    dt = job_dt[0]
-                    _model_frame(job_q, job_e, dt, f[F_MODEL_TIME] + dt, g0, g1, g2, g3, g4,
-                                 oor, fb, ib, False)  # fmt: skip
-                    last_warm = _now(gettime, ts)
+                last_warm = _model_turn(
+                    i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4,
+                    oor, fb, ib, dof_idx, last, gettime, ts, now, last_warm, warm_every,
+                )  # fmt: skip
         t_wake = _now(gettime, ts)
         if i_[I_RESET] != 0:
             for k in range(n):
@@ -553,13 +569,15 @@ def command_loop(
             t_next += behind * period
             i_[I_SKIPPED] += behind
             i_[I_MISSED] += behind
-        if has_model:  # the frames that came while the kernel slept or was too close
-            while t_next - _now(gettime, ts) > margin and _model_job(
-                i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
-                fb, ib, dof_idx, last, gettime, ts,
-            ):  # fmt: skip
-                have_frame = True
-                last_warm = _now(gettime, ts)
+        if has_model:  # the frames that came while the kernel was too close to the deadline
+            while i_[I_JOB_WRITE] > i_[I_JOB_DONE]:
+                now = _now(gettime, ts)
+                if t_next - now <= margin:
+                    break
+                last_warm = _model_turn(
+                    i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4,
+                    oor, fb, ib, dof_idx, last, gettime, ts, now, last_warm, warm_every,
+                )  # fmt: skip
         if stopping:
             at_zero = True
             for k in range(n):

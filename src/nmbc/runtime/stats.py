@@ -94,6 +94,21 @@ class DurationStats:
                 i = self._counts.shape[0] - 1
         self._counts[i] += 1
 
+    def merge(self, other: DurationStats) -> None:
+        """Add the durations ``other`` counted (same bins: ``low``, ``high``,
+        ``relative_width``), e.g. to pool several runs before taking percentiles."""
+        if (other.low, other.high, other.relative_width) != (
+            self.low,
+            self.high,
+            self.relative_width,
+        ):
+            raise ValueError("DurationStats.merge needs the same low, high and relative_width")
+        self._counts += other._counts
+        self.count += other.count
+        self.total += other.total
+        self.min = min(self.min, other.min)
+        self.max = max(self.max, other.max)
+
     def percentile(self, q: float) -> float:
         """The ``q``-th percentile (0–100) in s, ``nan`` if empty."""
         if self.count == 0:
