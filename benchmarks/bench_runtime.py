@@ -17,7 +17,8 @@ shared files into a temporary folder; ``NMBC_BENCH_SUBJECT`` names another subje
 linear torque, tests/runtime/doubles.py), said so in the output. The ``fifo+act`` row is what
 ``nmbc run --simulate-actuator`` runs: real assistance (``nmbc.control``) and the simulated
 actuator each tick; the ``compiled`` row is the same with ``LoopConfig(command_path="compiled")``
-(the command part of each tick compiled, in its own thread: what ``nmbc run`` uses by default).
+(the command part of each tick and the model's step compiled, in their own thread: what
+``nmbc run`` uses by default; the online-vs-offline replay runs it too).
 The machine is shared: figures vary with what else runs; each is a median
 over repeats.
 """
@@ -437,7 +438,17 @@ def bench_online_vs_offline(seconds: float) -> None:
     trial = load_trial(WALK36).window(0, seconds)
     dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle"))
     with tempfile.TemporaryDirectory() as d:
-        run = run_replay(trial, model, Ratio(dofs, 0.3), Path(d))
+        if offline is None:  # the stand-in: the Python path
+            run = run_replay(trial, model, Ratio(dofs, 0.3), Path(d))
+        else:  # what nmbc run does: the compiled path, the model in the command thread
+            from nmbc.runtime import components
+
+            assistance = components.build_assistance(
+                dofs, support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
+            )
+            run = run_replay(
+                trial, model, assistance, Path(d), loop_config=LoopConfig(command_path="compiled")
+            )
     if offline is None:
         t_off = trial.time - trial.time[0]
         y_off = _offline_double(trial, model)
@@ -458,7 +469,9 @@ def bench_online_vs_offline(seconds: float) -> None:
     )
     print(
         f"   missed {r.to_dict()['missed_percent']:.3f} %, latency p50 {r.latency.p50 * 1e3:.2f}"
-        f" ms p99 {r.latency.p99 * 1e3:.2f} ms, faults {len(r.faults)}"
+        f" ms p99 {r.latency.p99 * 1e3:.2f} ms, model p99 {r.model.p99 * 1e6:.0f} µs, faults "
+        f"{len(r.faults)} (command path {r.extra.get('command_path', 'python')}, model in the "
+        f"{r.extra.get('model_thread', 'inputs')} thread)"
     )
 
 
