@@ -283,3 +283,39 @@ def test_frames_queued_by_ticks_before_run_are_dropped_with_their_estimate():
     ages = np.array(assistance.ages[n_before:])
     assert ages.max() < 0.035  # EMG 20 ms late + one frame period + a tick
     assert report.discarded_at_start >= 20
+
+
+def test_an_irregular_angle_stream_steps_the_model_by_its_time_stamps():
+    """No nominal rate: each step is the time since the previous frame; the first frame only
+    starts the clock (a 0 s step makes the EMG-driven model return NaN, which latched
+    ESTIMATE_NONFINITE at the start of every such run)."""
+    clock = FakeClock(T0)
+    t, e, a = synthetic_gait(T0, 1.0)
+    rng = np.random.default_rng(5)
+    t_ang = t + rng.uniform(-0.002, 0.002, t.shape)  # jittered, still increasing
+    model = default_model()
+    loop = RealtimeLoop(
+        emg_source=ScriptedSource("emg", EMG_NAMES, 100.0, t, e, clock, delay=0.0005),
+        angle_source=ScriptedSource("ang", ANGLE_NAMES, 0.0, t_ang, a, clock, delay=0.0005),
+        emg_stage=PassThrough(EMG_NAMES),
+        model=model,
+        assistance=RatioAssistance(DOF_NAMES),
+        clock=clock,
+    )
+    drive(loop, clock, 0.8)
+    n = len(model.calls)
+    assert n >= 70 and loop.safety.faults == []
+    np.testing.assert_allclose([c[0] for c in model.calls], np.diff(t_ang)[:n], rtol=1e-9)
+    np.testing.assert_array_equal(np.array([c[2] for c in model.calls]), a[1 : n + 1])
+
+
+def test_the_emg_driven_model_refuses_a_zero_step():
+    """Why the first frame of an irregular stream is not stepped."""
+    components = pytest.importorskip("nmbc.runtime.components")
+    from nmbc.virtual.person import generic_subject
+
+    model = components.build_model(generic_subject())
+    exc = np.full(len(model.channel_names), 0.2)
+    q = np.zeros(len(model.coordinate_names))
+    assert np.all(np.isnan(model.step(exc, q, 0.0)))
+    assert np.all(np.isfinite(model.step(exc, q, 0.01)))

@@ -754,8 +754,13 @@ class RealtimeLoop:
                 dt = self._model_dt_nominal
                 if dt != dt:  # irregular stream: from time stamps
                     prev = self._prev_model_ts
-                    dt = min(max(t_a - prev, 0.0), 0.1) if prev == prev else 0.0
-                self._prev_model_ts = t_a
+                    self._prev_model_ts = t_a
+                    if prev != prev:
+                        # Its first frame only starts the model's clock: a step of 0 s is no
+                        # step (the model refuses it with NaN, which would latch a fault).
+                        self._ang_read += 1
+                        continue
+                    dt = min(max(t_a - prev, 0.0), 0.1)
                 newest = max(t_a, t_e)
                 self._estimate(exc, self._ang_val[r], dt, t_a, now, newest)
                 self._ang_read += 1
