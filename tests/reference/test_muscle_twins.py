@@ -150,7 +150,7 @@ def test_trajectory_matches_reference_loop(kind: str, elastic: bool) -> None:
 
 def test_ceinms_trace_slope_matches_dense_fmm() -> None:
     """CEINMS-RT's fibre velocity: slope at the newest point of an FMM spline (2..15 points)."""
-    scratch = np.empty((4, kern.TRACE_SIZE))
+    scratch = np.empty((5, kern.TRACE_SIZE))
     for n in range(1, kern.TRACE_SIZE + 1):
         t = np.cumsum(RNG.uniform(0.008, 0.012, n))
         y = 0.05 + 0.01 * np.sin(7 * t) + 1e-4 * RNG.standard_normal(n)

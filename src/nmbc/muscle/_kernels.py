@@ -367,54 +367,26 @@ def _trace_slope(tt, ll, n, scratch):
     """Slope at the newest of ``n`` points of the FMM spline through ``(tt, ll)`` (oldest first).
 
     This is how CEINMS-RT differentiates the fibre length (a spline through the last 15 fibre
-    lengths, ``MTU::updateFibreVelocity``). ``scratch`` has shape ``(4, >= n)``.
+    lengths, ``MTU::updateFibreVelocity``): the weights of :func:`_trace_weights` applied to
+    the lengths. ``scratch`` has shape ``(5, >= n)``.
     """
-    if n <= 1:
-        return 0.0
-    if n == 2:
-        return (ll[1] - ll[0]) / (tt[1] - tt[0])
-    h = scratch[0]
-    diag = scratch[1]
-    rhs = scratch[2]
-    dd = scratch[3]
+    w = scratch[4]
+    _trace_weights(tt, n, scratch[:4], w)
+    v = 0.0
     for k in range(n - 1):
-        h[k] = tt[k + 1] - tt[k]
-        dd[k] = (ll[k + 1] - ll[k]) / h[k]
-    for k in range(1, n - 1):
-        diag[k] = 2.0 * (h[k - 1] + h[k])
-        rhs[k] = dd[k] - dd[k - 1]
-    diag[0] = -h[0]
-    diag[n - 1] = -h[n - 2]
-    rhs[0] = 0.0
-    rhs[n - 1] = 0.0
-    if n > 3:
-        d3a = (rhs[2] / (tt[3] - tt[1]) - rhs[1] / (tt[2] - tt[0])) / (tt[3] - tt[0])
-        d3b = (rhs[n - 2] / (tt[n - 1] - tt[n - 3]) - rhs[n - 3] / (tt[n - 2] - tt[n - 4])) / (
-            tt[n - 1] - tt[n - 4]
-        )
-        rhs[0] = h[0] * h[0] * d3a
-        rhs[n - 1] = -h[n - 2] * h[n - 2] * d3b
-    # Symmetric tridiagonal (off-diagonal h): forward elimination, back substitution.
-    for k in range(1, n):
-        t = h[k - 1] / diag[k - 1]
-        diag[k] -= t * h[k - 1]
-        rhs[k] -= t * rhs[k - 1]
-    rhs[n - 1] /= diag[n - 1]
-    for k in range(n - 2, -1, -1):
-        rhs[k] = (rhs[k] - h[k] * rhs[k + 1]) / diag[k]
-    # rhs now holds σ = s''/6 at the points; slope at the last point of the last interval.
-    k = n - 2
-    return dd[k] + h[k] * (rhs[k] + 2.0 * rhs[k + 1])
+        v += w[k] * (ll[k] - ll[n - 1])  # Σ w = 0: relative to the newest, for round-off
+    return v
 
 
 @jit(error_model="numpy")
 def _trace_weights(tt, n, scratch, w):
-    """Weights ``w[:n]`` with ``Σ w[k] l[k]`` = :func:`_trace_slope` ``(tt, l, n)`` for any ``l``.
+    """Weights ``w[:n]`` with ``Σ w[k] l[k]`` the end slope of the FMM spline through
+    ``(tt, l)`` (:func:`_trace_slope`) for any lengths ``l``.
 
-    The FMM spline's end slope is linear in the lengths and its weights depend on the times
-    only; every muscle of a frame shares the times, so the streaming step computes the weights
-    once per frame (the adjoint of :func:`_trace_slope`'s tridiagonal solve) and each muscle's
-    slope is then a dot product. ``Σ w = 0`` and ``Σ w tt = 1``: pass lengths relative to any
+    The slope is linear in the lengths and its weights depend on the times only (the adjoint
+    of the spline's tridiagonal solve); every muscle of a frame shares the times, so the
+    streaming step computes the weights once per frame and each muscle's slope is then a dot
+    product. ``Σ w = 0`` and ``Σ w tt = 1``: pass lengths relative to any
     of them (the step uses the newest) to keep round-off small. ``scratch``: ``(4, >= n)``.
     """
     for k in range(n):
@@ -436,7 +408,7 @@ def _trace_weights(tt, n, scratch, w):
     diag[0] = -h[0]
     diag[n - 1] = -h[n - 2]
     # slope = dd[n-2] + c·σ with c = h[n-2] (e[n-2] + 2 e[n-1]) and A σ = rhs, A symmetric:
-    # c·σ = y·rhs with A y = c (the same elimination as _trace_slope's).
+    # c·σ = y·rhs with A y = c.
     for k in range(n):
         y[k] = 0.0
     y[n - 2] = h[n - 2]
@@ -853,7 +825,7 @@ def _muscle_trajectory(
     ceinms = opts[O_CEINMS] == 1
     tt = np.empty(TRACE_SIZE)
     ll = np.empty(TRACE_SIZE)
-    scratch = np.empty((4, TRACE_SIZE))
+    scratch = np.empty((5, TRACE_SIZE))
     l_prev = 0.0
     v_prev = 0.0
     has_prev = n < 0  # False, typed bool rather than literal: one compiled _elastic_length
