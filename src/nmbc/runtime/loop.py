@@ -923,6 +923,18 @@ class RealtimeLoop:
                 signal.signal(sig, handler)
 
     @contextlib.contextmanager
+    def _running(self) -> Iterator[None]:
+        """What both run paths hold while they run: the signal handlers, the quiet runtime
+        (GC, switch interval) and real-time priority for the recorder's writer thread."""
+        helpers = [] if self.recorder is None else [self.recorder.thread_id]
+        with (
+            self._signals(),
+            self._quiet_runtime(),
+            helper_threads_realtime([t for t in helpers if t is not None]),
+        ):
+            yield
+
+    @contextlib.contextmanager
     def _quiet_runtime(self) -> Iterator[None]:
         gc_was = gc.isenabled()
         old_switch = sys.getswitchinterval()
@@ -988,12 +1000,7 @@ class RealtimeLoop:
             return self._run_compiled(duration, close=close)
         discarded = self._start_inputs()
         try:
-            helpers = [] if self.recorder is None else [self.recorder.thread_id]
-            with (
-                self._signals(),
-                self._quiet_runtime(),
-                helper_threads_realtime([t for t in helpers if t is not None]),
-            ):
+            with self._running():
                 start = clock.now()
                 if self.recorder is not None:
                     self.recorder.event("start", start, rate_hz=cfg.rate_hz)
@@ -1220,12 +1227,15 @@ class RealtimeLoop:
         safety = self.safety_config
         f[cmdk.F_RAMP_LIMIT] = safety.limit_nm / safety.rate_limit_nm_s + 0.1
         cmd = np.array(self.guard.command, dtype=float)
-        args = (
+        head = (
             buf, rows, cols, a_p, a_s, cmd, has_act,
             act["c_p"], act["c_s"], act["p_pp"], act["p_ad"], act["p_bd"], act["p_cbar"],
             act["p_dbar"], act["p_x"], act["p_pending"], act["p_out"], act["p_theta"],
             float(act["fs"]), act["q0"], act["rel"], act["target"], act["pos"], act["inc"],
-            act["intervals"], act["ai"], act["act_out"], push, handles[0], handles[1],
+            act["intervals"], act["ai"], act["act_out"], push,
+        )  # fmt: skip
+        args = (
+            *head, handles[0], handles[1],
             *cmdk.clock_functions(), has_model, n_ch, n_c, job_cols, result_cols,
             *model["geometry"], model["out_of_range"], model["floats"], model["ints"],
             np.asarray(self._dof_idx, dtype=np.int64),
@@ -1235,7 +1245,7 @@ class RealtimeLoop:
             "write_back": [w for w in (a_back, act["write_back"]) if w is not None],
             "has_act": has_act, "has_model": has_model, "jobs": jobs, "results": results,
             "model_write_back": model["write_back"],
-            "outlet_args": 1 + next(k for k, a in enumerate(args) if a is push),
+            "outlet_args": len(head),  # where the two outlet handles are in args
         }  # fmt: skip
 
     def _compiled_model_parts(self) -> dict[str, Any] | None:
@@ -1338,12 +1348,7 @@ class RealtimeLoop:
         read = 0
         end = start = clock.now()
         try:
-            helpers = [] if self.recorder is None else [self.recorder.thread_id]
-            with (
-                self._signals(),
-                self._quiet_runtime(),
-                helper_threads_realtime([t for t in helpers if t is not None]),
-            ):
+            with self._running():
                 thread = threading.Thread(target=command_thread, name="nmbc-command", daemon=True)
                 thread.start()
                 if prio is not None:  # the inputs one priority below the command
