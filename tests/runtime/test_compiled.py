@@ -143,6 +143,9 @@ def test_compiled_path_names_what_it_cannot_run():
         _loop(clock=MonotonicClock(), assistance=assistance, command_sink=ListSink("cmd", dofs))
     with pytest.raises(ConfigError, match="command_path"):
         LoopConfig(command_path="numba")
+    for bad in (-1e-6, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="compiled_model_warm_s"):
+            LoopConfig(command_path="compiled", compiled_model_warm_s=bad)
 
 
 CHANNELS = ("soleus_r", "med_gas_r", "lat_gas_r", "tib_ant_r")
