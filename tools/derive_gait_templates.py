@@ -64,8 +64,9 @@ def cycle_average(folder: Path) -> dict:
         mean = np.mean(cycles, axis=0)
         spec = np.fft.rfft(mean) / N_PHASE
         coeffs = spec[: N_HARMONICS + 1]
-        recon = np.fft.irfft(np.concatenate([coeffs, np.zeros(N_PHASE // 2 + 1 - len(coeffs))])
-                             * N_PHASE, n=N_PHASE)
+        recon = np.fft.irfft(
+            np.concatenate([coeffs, np.zeros(N_PHASE // 2 + 1 - len(coeffs))]) * N_PHASE, n=N_PHASE
+        )
         signals[key] = {
             "unit": "rad" if "angle" in key else "N·m" if "moment" in key else "envelope",
             "source_column": name,

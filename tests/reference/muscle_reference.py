@@ -7,6 +7,7 @@ Nothing here imports ``nmbc.muscle._kernels``: each function restates the equati
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator, PPoly
@@ -35,57 +36,85 @@ CEINMS_TENDON = (
 )  # fmt: skip
 
 
+def _exact(v) -> Fraction:
+    """The exact rational value of the float the kernel sees (no decimal rounding assumed)."""
+    return Fraction(float(v))
+
+
+def _solve_exact(a: list[dict[int, Fraction]], b: list[Fraction]) -> list[Fraction]:
+    """Gaussian elimination over the rationals on a sparse system (rows as {column: value})."""
+    n = len(b)
+    rows = [dict(r) for r in a]
+    rhs = list(b)
+    for k in range(n):
+        pivot = next(i for i in range(k, n) if rows[i].get(k, 0) != 0)
+        rows[k], rows[pivot] = rows[pivot], rows[k]
+        rhs[k], rhs[pivot] = rhs[pivot], rhs[k]
+        pk = rows[k][k]
+        for i in range(k + 1, n):
+            f = rows[i].get(k)
+            if not f:
+                continue
+            factor = f / pk
+            for j, v in rows[k].items():
+                rows[i][j] = rows[i].get(j, 0) - factor * v
+            rhs[i] -= factor * rhs[k]
+    x = [Fraction(0)] * n
+    for k in range(n - 1, -1, -1):
+        s = rhs[k] - sum(v * x[j] for j, v in rows[k].items() if j > k)
+        x[k] = s / rows[k][k]
+    return x
+
+
 def fmm_dense(x, y) -> PPoly:
-    """FMM cubic spline by solving all 4(n−1) coefficient conditions at once (dense).
+    """FMM cubic spline by solving all 4(n−1) coefficient conditions at once, exactly.
 
     Conditions: interpolation at both ends of every piece, continuity of s' and s'' at interior
-    points, and s'''(x0) = 6 f[x0..x3], s'''(x_{n-1}) = 6 f[x_{n-4}..x_{n-1}].
+    points, and s'''(x0) = 6 f[x0..x3], s'''(x_{n-1}) = 6 f[x_{n-4}..x_{n-1}]. The system is
+    badly conditioned in floating point (pieces from 1e-3 to 5 wide: a float solve's slopes are
+    good to only ~1e-9, the size of the kernel tests' tolerance), so it is solved over the
+    rationals (``fractions``) from the exact values of the float points; only the final
+    coefficients are rounded to float, which leaves the reference good to a few ulps.
     """
-    x = np.asarray(x, float)
-    y = np.asarray(y, float)
-    n = x.size
+    xs = [_exact(v) for v in x]
+    ys = [_exact(v) for v in y]
+    n = len(xs)
     m = n - 1
-    A = np.zeros((4 * m, 4 * m))
-    b = np.zeros(4 * m)
-    row = 0
+    rows: list[dict[int, Fraction]] = []
+    rhs: list[Fraction] = []
 
     def col(k, p):  # coefficient of d^p on piece k
         return 4 * k + p
 
     for k in range(m):
-        h = x[k + 1] - x[k]
-        A[row, col(k, 0)] = 1.0
-        b[row] = y[k]
-        row += 1
-        for p in range(4):
-            A[row, col(k, p)] = h**p
-        b[row] = y[k + 1]
-        row += 1
+        h = xs[k + 1] - xs[k]
+        rows.append({col(k, 0): Fraction(1)})
+        rhs.append(ys[k])
+        rows.append({col(k, p): h**p for p in range(4)})
+        rhs.append(ys[k + 1])
     for k in range(m - 1):
-        h = x[k + 1] - x[k]
+        h = xs[k + 1] - xs[k]
         # s'_k(h) = s'_{k+1}(0)
-        A[row, col(k, 1)] = 1
-        A[row, col(k, 2)] = 2 * h
-        A[row, col(k, 3)] = 3 * h * h
-        A[row, col(k + 1, 1)] = -1
-        row += 1
+        rows.append({col(k, 1): Fraction(1), col(k, 2): 2 * h, col(k, 3): 3 * h * h,
+                     col(k + 1, 1): Fraction(-1)})  # fmt: skip
+        rhs.append(Fraction(0))
         # s''_k(h) = s''_{k+1}(0)
-        A[row, col(k, 2)] = 2
-        A[row, col(k, 3)] = 6 * h
-        A[row, col(k + 1, 2)] = -2
-        row += 1
+        rows.append({col(k, 2): Fraction(2), col(k, 3): 6 * h, col(k + 1, 2): Fraction(-2)})
+        rhs.append(Fraction(0))
 
-    def dd3(xs, ys):
-        # Third divided difference via the cubic through four points.
-        return np.polyfit(xs, ys, 3)[0]
+    def dd3(px, py):
+        # Third divided difference by the recursive table.
+        table = list(py)
+        for order in range(1, 4):
+            table = [(table[i + 1] - table[i]) / (px[i + order] - px[i]) for i in range(4 - order)]
+        return table[0]
 
-    A[row, col(0, 3)] = 6
-    b[row] = 6 * dd3(x[:4], y[:4])
-    row += 1
-    A[row, col(m - 1, 3)] = 6
-    b[row] = 6 * dd3(x[-4:], y[-4:])
-    c = np.linalg.solve(A, b).reshape(m, 4)
-    return PPoly(c[:, ::-1].T.copy(), x, extrapolate=False)
+    rows.append({col(0, 3): Fraction(6)})
+    rhs.append(6 * dd3(xs[:4], ys[:4]))
+    rows.append({col(m - 1, 3): Fraction(6)})
+    rhs.append(6 * dd3(xs[-4:], ys[-4:]))
+    c = np.array([float(v) for v in _solve_exact(rows, rhs)]).reshape(m, 4)
+    return PPoly(c[:, ::-1].T.copy(), np.asarray(x, float), extrapolate=False)
 
 
 def curve(points, kind: str):

@@ -26,7 +26,7 @@ RNG = np.random.default_rng(20240604)
     [("active", ref.ACTIVE), ("passive", ref.PASSIVE), ("velocity", ref.VELOCITY)],
 )
 def test_curve_kernel_matches_scipy(kind: str, name: str, points) -> None:
-    """Kernel evaluation = scipy's PCHIP / a dense FMM solve, values and slopes."""
+    """Kernel evaluation = scipy's PCHIP / an exact dense FMM solve, values and slopes."""
     curves = CurveSet.build(kind)
     bx, cf, sz = curves.packed()
     row = {"active": kern.C_ACTIVE, "passive": kern.C_PASSIVE, "velocity": kern.C_VELOCITY}[name]
@@ -34,11 +34,12 @@ def test_curve_kernel_matches_scipy(kind: str, name: str, points) -> None:
     lo, hi = points[0][0], points[0][-1]
     xs = np.concatenate([RNG.uniform(lo - 1, hi + 1, 400), np.asarray(points[0], float)])
     for x in xs:
-        # The dense FMM system is ill-conditioned (pieces from 1e-3 to 5 wide): 1e-9 relative.
-        assert kern._pc_value(bx, cf, sz, row, x) == pytest.approx(twin(x), rel=1e-9, abs=1e-12)
+        # The FMM twin is solved over the rationals (good to a few ulps); the kernel's own
+        # tridiagonal solve differs from it by at most 1.2e-11 (velocity curve), so 1e-10.
+        assert kern._pc_value(bx, cf, sz, row, x) == pytest.approx(twin(x), rel=1e-10, abs=1e-13)
         if x not in points[0]:  # slopes at break points are one-sided
             assert kern._pc_slope(bx, cf, sz, row, x) == pytest.approx(
-                twin.slope(x), rel=1e-7, abs=1e-9
+                twin.slope(x), rel=1e-10, abs=1e-13
             )
 
 
