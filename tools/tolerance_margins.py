@@ -15,7 +15,11 @@ from collections import defaultdict
 
 import numpy as np
 import numpy.testing
-from _pytest import python_api
+
+try:  # pytest ≥ 9 keeps approx in its own module
+    from _pytest import approx as python_api
+except ImportError:  # pragma: no cover - older pytest
+    from _pytest import python_api
 
 _worst: dict[str, float] = defaultdict(float)
 _current = ["<collection>"]
@@ -34,11 +38,11 @@ def _allclose(actual, desired, rtol=1e-7, atol=0, equal_nan=True, err_msg="", ve
         a = np.asarray(actual, dtype=float)
         d = np.asarray(desired, dtype=float)
         tol = atol + rtol * np.abs(d)
-        diff = np.abs(a - d)
+        diff, tol = np.broadcast_arrays(np.abs(a - d), tol)
         ok = np.isfinite(diff) & (tol > 0)
         if ok.any():
             _record(float(np.max(diff[ok] / tol[ok])))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, IndexError):
         pass
     return _orig_allclose(actual, desired, rtol=rtol, atol=atol, equal_nan=equal_nan,
                           err_msg=err_msg, verbose=verbose, **kw)  # fmt: skip

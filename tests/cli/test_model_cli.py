@@ -53,16 +53,38 @@ def test_subject_check_json(capsys, imported: Path) -> None:
     assert info["model"]["mode"] == "ceinms-rt" and info["model"]["tendon"] == "stiff"
 
 
+def _ceinms_rt_fit(walk36: Path, tendon_file: str) -> tuple[float, float]:
+    """R² and RMSE of CEINMS-RT's own ankle torque against walk36's ID, on the frames it kept.
+
+    Computed from CEINMS-RT's output file at full precision rather than taken from its README's
+    rounded figures (R² 0.50, 0.28: rounded by ±0.005, as large as the tolerance).
+    """
+    from shared_data import REFERENCE, need
+
+    ours = read_table(walk36 / "id.sto")
+    theirs = read_table(need(REFERENCE / f"ceinms_walk36_{tendon_file}_Torque.sto"))
+    _, i, j = np.intersect1d(
+        np.round(ours.time, 6), np.round(theirs.time, 6), return_indices=True
+    )  # CEINMS-RT drops a few frames between its threads: align on time
+    y = ours.data[i, ours.labels.index("ankle_angle_r_moment")]
+    y_hat = theirs.data[j, theirs.labels.index("ankle_angle_r")]
+    r2 = 1.0 - np.sum((y - y_hat) ** 2) / np.sum((y - y.mean()) ** 2)
+    return float(r2), float(np.sqrt(np.mean((y - y_hat) ** 2)))
+
+
 def test_evaluate_reproduces_ceinms_rt_figures(capsys, imported: Path, walk36: Path) -> None:
-    """CEINMS-RT's README: stiff ankle RMSE 20.8 N·m, R² 0.50; elasticBiSec 25.0, 0.28."""
-    for tendon, r2, rmse in (("stiff", 0.50, 20.8), ("elastic", 0.28, 25.0)):
+    """CEINMS-RT on walk36: stiff ankle R² 0.500, RMSE 20.78 N·m; elasticBiSec 0.275, 25.03."""
+    for tendon, tendon_file in (("stiff", "stiff"), ("elastic", "elasticBiSec")):
+        r2, rmse = _ceinms_rt_fit(walk36, tendon_file)
         code, out, err = run(capsys, "evaluate", str(imported), str(walk36), "--tendon", tendon,
                              "--json")  # fmt: skip
         assert code == 0, err
         ankle = json.loads(out)["dofs"]["ankle_angle_r"]
         assert ankle["n_frames"] == 6097
-        assert ankle["r2"] == pytest.approx(r2, abs=0.006)
-        assert ankle["rmse_nm"] == pytest.approx(rmse, abs=0.06)
+        # nmbc reproduces CEINMS-RT's torque frame by frame (tests/model); what is left is the
+        # frame CEINMS-RT dropped and its solver tolerances: 1.4e-4 in R², 0.004 N·m measured.
+        assert ankle["r2"] == pytest.approx(r2, abs=0.002)
+        assert ankle["rmse_nm"] == pytest.approx(rmse, abs=0.05)
 
 
 def test_estimate_writes_sto_and_evaluate_agrees(capsys, imported, walk36, tmp_path) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from nmbc.emg import EmgProcessor, EmgRecording, EmgSettings, design_chain, frequency_response
+from nmbc.emg import EmgProcessor, EmgRecording, EmgSettings, design_chain
 from nmbc.errors import ConfigError, DataError
 from nmbc.io.sto import Table
 from nmbc.io.trial import Signals
@@ -27,30 +27,46 @@ def test_offline_equals_scipy_composition(offset: str) -> None:
     assert res.mode == "zero-phase" and not res.normalised
 
 
+def _steady_envelope(amplitude, f_carrier, band_gain, lowpass_sos, zero_phase) -> np.ndarray:
+    """The chain's exact periodic steady state for a sine, over one second (whole periods).
+
+    In steady state the band-pass turns A sin(ωt) into A|H| sin(ωt + arg H) (zero-phase: A|H|²
+    sin ωt); rectification gives a periodic signal whose every harmonic the low-pass scales by
+    its frequency response (zero-phase: |L|²). Computed with scipy's ``sosfreqz`` and an FFT,
+    independently of the time-domain filters under test.
+    """
+    n = int(RATE)
+    t = np.arange(n) / RATE
+    if zero_phase:
+        band = amplitude * abs(band_gain) ** 2 * np.sin(2 * np.pi * f_carrier * t)
+    else:
+        band = amplitude * abs(band_gain) * np.sin(2 * np.pi * f_carrier * t + np.angle(band_gain))
+    spectrum = np.fft.rfft(np.abs(band))
+    _, low = signal.sosfreqz(lowpass_sos, worN=np.fft.rfftfreq(n, 1 / RATE), fs=RATE)
+    return np.fft.irfft(spectrum * (np.abs(low) ** 2 if zero_phase else low), n=n)
+
+
 @pytest.mark.parametrize("f_carrier", [28.0, 150.0])
 def test_envelope_of_constant_amplitude_sine(f_carrier: float) -> None:
-    # |A sin| has mean 2A/pi (on samples: the mean over whole periods of the sampled |sin|); the
-    # 6 Hz low-pass removes its ripple at 2 f_carrier. The band-pass gain at the carrier is |H|^2
-    # zero-phase and |H| causal.
+    # |A sin| has mean 2A/pi; the envelope's mean is A·mean|sin|·|H|² zero-phase (A·|H| causal)
+    # and its ripple is what the low-pass leaves of the harmonics at 2 f_carrier, 4 f_carrier...
+    # Far from the ends (transients of e^{-1.5 s / 37 ms}) the output is the steady state.
     A = 3e-4
     t = np.arange(int(4 * RATE)) / RATE
     x = (A * np.sin(2 * np.pi * f_carrier * t))[:, None] + 0.02
     proc = EmgProcessor(EmgSettings())
     d = design_chain(EmgSettings(), RATE)
-    hc = frequency_response(d.band_sos, RATE, [f_carrier])[0]
-    h = abs(hc)
-    mid = slice(int(1.5 * RATE), int(2.5 * RATE))
+    _, gain = signal.sosfreqz(d.band_sos, worN=[f_carrier], fs=RATE)
+    mid = slice(int(1.5 * RATE), int(2.5 * RATE))  # whole seconds: aligned with the reference
     mean_abs = np.mean(np.abs(np.sin(2 * np.pi * f_carrier * t[: int(RATE)])))  # whole periods
     assert mean_abs == pytest.approx(2 / np.pi, rel=5e-3)
     off = proc.process_offline(x, RATE).values[mid, 0]
-    np.testing.assert_allclose(off, A * mean_abs * h**2, rtol=1e-3)
+    steady = _steady_envelope(A, f_carrier, gain[0], d.lowpass_sos, zero_phase=True)
+    assert steady.mean() == pytest.approx(A * mean_abs * abs(gain[0]) ** 2, rel=1e-12)
+    np.testing.assert_allclose(off, steady, rtol=1e-9)
     cau = proc.process_causal(x, RATE).values[mid, 0]
-    # Causally the carrier is shifted by arg H, which changes the mean of its sampled |sin|.
-    mean_abs_c = np.mean(np.abs(np.sin(2 * np.pi * f_carrier * t[: int(RATE)] + np.angle(hc))))
-    # The causal low-pass lets |H_low(2 f)| of the rectified sine's first ripple through; that
-    # harmonic has 2/3 of the mean's amplitude.
-    ripple = abs(frequency_response(d.lowpass_sos, RATE, [2 * f_carrier])[0]) * 2 / 3
-    np.testing.assert_allclose(cau, A * mean_abs_c * h, rtol=1e-3 + ripple)
+    steady = _steady_envelope(A, f_carrier, gain[0], d.lowpass_sos, zero_phase=False)
+    np.testing.assert_allclose(cau, steady, rtol=1e-9)
 
 
 def test_zero_phase_has_no_lag_causal_lags() -> None:

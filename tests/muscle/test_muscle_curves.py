@@ -69,14 +69,19 @@ def test_pchip_has_no_overshoot_where_fmm_does() -> None:
 
 def test_tendon_toe_is_the_appendix_exponential() -> None:
     e = np.linspace(1e-6, 0.0127, 200)
-    np.testing.assert_allclose(tendon_force(e), 0.06142 * (np.exp(124.929 * e) - 1), rtol=1e-12)
+    # expm1, not exp − 1: at ε = 1e-6 the subtraction alone loses 4 digits (≈1e-12 relative, the
+    # size of the tolerance), which would test the reference's rounding, not the curve.
+    np.testing.assert_allclose(tendon_force(e), 0.06142 * np.expm1(124.929 * e), rtol=1e-12)
     assert tendon_force(0.0) == 0.0 and tendon_force(-0.01) == 0.0
 
 
 def test_tendon_is_c1_at_the_join_and_near_the_published_line() -> None:
     j = 0.0127
     h = 1e-10
-    assert tendon_force(j + h) - tendon_force(j - h) == pytest.approx(0, abs=1e-8)
+    # Across ±h a C1 curve rises by 2h·k (k the slope at the join, from the toe's formula); the
+    # rest is h²·curvature ≈ 5e-17, so a jump of even 1e-12 at the join would show.
+    k = 0.06142 * 124.929 * np.exp(124.929 * j)
+    assert tendon_force(j + h) - tendon_force(j - h) == pytest.approx(2 * h * k, abs=1e-13)
     assert tendon_stiffness(j + h) == pytest.approx(tendon_stiffness(j - h), rel=1e-7)
     e = np.linspace(j, 0.10, 500)
     assert np.abs(tendon_force(e) - (37.5 * e - 0.2375)).max() < 6e-5
