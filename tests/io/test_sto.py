@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lab_files import opensim45_coordinates_text
 from nmbc.errors import DataError
-from nmbc.io.sto import Table, canonical_label, read_table, write_table
+from nmbc.io.sto import Table, canonical_label, is_speed_label, read_table, write_table
 
 
 def _raw_numbers(path: Path) -> tuple[list[str], np.ndarray]:
@@ -191,7 +192,42 @@ def test_duplicated_labels(tmp_path: Path) -> None:
 
 def test_no_rows_and_ncolumns(tmp_path: Path) -> None:
     assert "no data rows" in str(_bad(tmp_path, "t\nendheader\ntime\ta\n"))
-    assert "nColumns" in str(_bad(tmp_path, "t\nnColumns=7\nendheader\ntime\ta\n0\t1\n"))
+    assert "nColumns" in str(_bad(tmp_path, "t\nnColumns=x\nendheader\ntime\ta\n0\t1\n"))
+
+
+def test_stale_ncolumns_is_read_by_the_labels_with_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # 32 labels + time under nColumns=40: OpenSim reads such a file by its label line.
+    text, coords, _ = opensim45_coordinates_text(16)
+    p = tmp_path / "coordinates.sto"
+    p.write_text(text)
+    with caplog.at_level("WARNING", logger="nmbc.io.sto"):
+        t = read_table(p)
+    assert t.n_columns == 32
+    assert any("nColumns=40" in n and "33 columns" in n for n in t.notes)
+    assert any("nColumns=40" in r.getMessage() and str(p) in r.getMessage() for r in caplog.records)
+    _, raw = _raw_numbers(p)
+    np.testing.assert_array_equal(t.data, raw[:, 1:])
+    assert t.labels[::2] == tuple(coords)  # /value: the coordinate's own name
+    assert t.labels[1::2] == tuple(f"{c}_speed" for c in coords)  # /speed: never the coordinate
+
+
+def test_only_jointset_values_and_speeds_are_angles(tmp_path: Path) -> None:
+    p = tmp_path / "states.sto"
+    p.write_text(
+        "states\nversion=3\ninDegrees=yes\nendheader\n"
+        "time\t/jointset/ankle_r/ankle_angle_r/value\t/jointset/ankle_r/ankle_angle_r/speed"
+        "\t/forceset/soleus_r/activation\t/forceset/soleus_r/fiber_length\n"
+        "0\t10\t100\t0.5\t0.05\n0.01\t20\t200\t0.6\t0.06\n"
+    )
+    t = read_table(p)
+    np.testing.assert_allclose(t.column("ankle_angle_r"), np.deg2rad([10, 20]), rtol=1e-12)
+    np.testing.assert_allclose(t.column("ankle_angle_r_speed"), np.deg2rad([100, 200]))
+    np.testing.assert_array_equal(t.column("soleus_r_activation"), [0.5, 0.6])
+    np.testing.assert_array_equal(t.column("soleus_r_fiber_length"), [0.05, 0.06])
+    assert t.angular_columns == ("ankle_angle_r", "ankle_angle_r_speed")
+    assert [is_speed_label(s) for s in t.source_labels] == [False, True, False, False]
 
 
 def test_missing_column_names_file(walk36: Path) -> None:

@@ -75,3 +75,17 @@ def test_opensim_reads_our_metadata(tmp_path: Path) -> None:
     out = write_table(tmp_path / "m.sto", t, metadata={"nmbc_lowpass_hz": "6"})
     table = osim.TimeSeriesTable(str(out))
     assert table.getTableMetaDataAsString("nmbc_lowpass_hz") == "6"
+
+
+def test_a_stale_ncolumns_reads_as_opensim_reads_it(tmp_path: Path) -> None:
+    # OpenSim 4.5-style version=3 coordinates: 32 path-style labels under nColumns=40.
+    from lab_files import opensim45_coordinates_text
+
+    text, _, _ = opensim45_coordinates_text(16)
+    path = tmp_path / "coordinates.sto"
+    path.write_text(text)
+    labels, time, data = _osim_arrays(path)  # OpenSim reads it
+    ours = read_table(path)
+    assert labels == list(ours.source_labels) and len(labels) == 32
+    np.testing.assert_array_equal(time, ours.time)
+    np.testing.assert_allclose(ours.data, data, rtol=0, atol=1e-12)

@@ -12,16 +12,26 @@ labels, the first being ``time``, then rows of numbers separated by tabs or runs
 
 Labels and units
 ----------------
-Path-style labels written by OpenSim Moco are mapped to short names
-(:func:`canonical_label`): ``/jointset/ankle_r/ankle_angle_r/value`` becomes ``ankle_angle_r``;
-the original labels stay in :attr:`Table.source_labels`.
+Path-style labels written by OpenSim 4.x (states and coordinates tables, Moco) are mapped to
+short names (:func:`canonical_label`): ``/jointset/ankle_r/ankle_angle_r/value`` becomes the
+coordinate's name ``ankle_angle_r``, its ``/speed`` becomes ``ankle_angle_r_speed`` (a speed,
+never taken for the coordinate); the original labels stay in :attr:`Table.source_labels`.
+
+Header counts
+-------------
+OpenSim reads the columns from the label line and the rows from the data; the ``nRows`` and
+``nColumns`` header lines are not used to parse (tools that drop columns often leave them
+stale). nmbc does the same: a count that contradicts the file is a warning (logged and kept in
+:attr:`Table.notes`), not an error.
 
 Inside nmbc angles are radians. With ``inDegrees=yes`` on disk, :func:`read_table` converts the
 angular columns to radians at the boundary and records ``in_degrees_on_disk=True``. Which columns
 are angular is decided by :func:`is_translational_label` unless the caller passes
 ``angular_columns`` explicitly (for instance from an OpenSim model's coordinate types): labels
 ending in ``_tx``, ``_ty``, ``_tz``, and force, point, torque and translation columns, are not
-angles.
+angles. Of path-style labels only a coordinate's ``/value`` and ``/speed`` under ``/jointset/``
+can be angular (rad, rad/s); ``/forceset/...`` and other component outputs (activations, fibre
+lengths, forces) never are.
 """
 
 from __future__ import annotations
@@ -41,6 +51,7 @@ from nmbc.errors import DataError
 __all__ = [
     "Table",
     "canonical_label",
+    "is_speed_label",
     "is_translational_label",
     "read_table",
     "write_table",
@@ -67,6 +78,23 @@ def is_translational_label(label: str) -> bool:
         Canonical column label such as ``pelvis_tx`` or ``ankle_angle_r``.
     """
     return bool(_TRANSLATIONAL.search(label.lower()))
+
+
+def is_speed_label(label: str) -> bool:
+    """Whether a label as written in the file is a coordinate's speed
+    (``/jointset/<joint>/<coordinate>/speed``)."""
+    parts = [p for p in label.strip().split("/") if p]
+    return label.strip().startswith("/") and len(parts) >= 2 and parts[-1] == "speed"
+
+
+def _may_be_angle(source_label: str) -> bool:
+    # A path-style label names a component output: only a coordinate's value or speed
+    # (under /jointset/) can hold an angle; an activation or a fibre length never does.
+    label = source_label.strip()
+    if not label.startswith("/"):
+        return True
+    parts = [p for p in label.split("/") if p]
+    return len(parts) >= 3 and parts[0] == "jointset" and parts[-1] in ("value", "speed")
 
 
 def canonical_label(label: str) -> str:
@@ -116,6 +144,8 @@ class Table:
         Column labels exactly as in the file.
     path
         File the table came from, if any.
+    notes
+        What the reader noticed and accepted (a stale ``nColumns`` or ``nRows``), also logged.
     """
 
     time: np.ndarray
@@ -128,6 +158,7 @@ class Table:
     angular_columns: tuple[str, ...] = ()
     source_labels: tuple[str, ...] = ()
     path: str | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         time = np.asarray(self.time, dtype=float)
@@ -245,7 +276,8 @@ def read_table(
     DataError
         Naming the file and the line or column: missing ``endheader``, no or duplicated labels,
         ragged rows, non-numeric cells, NaN or inf, duplicated or decreasing time, unknown
-        ``inDegrees`` value, a column count that contradicts ``nColumns``.
+        ``inDegrees`` value, a non-integer ``nColumns``/``nRows``. A count that contradicts
+        the file is a warning (:attr:`Table.notes`), as OpenSim reads such files.
     """
     p = Path(path)
     spath = str(p)
@@ -328,13 +360,15 @@ def read_table(
             raise DataError("duplicated column label", spath, j + 1, column=source_labels[k])
         seen[lab] = k
     n_cols = len(raw_labels)
-    # CEINMS writes nColumns without time on some files and with it on others; accept both,
-    # reject anything else (a sign of a truncated or hand-edited header).
+    notes: list[str] = []
+    # CEINMS writes nColumns without time on some files and with it on others. OpenSim parses
+    # by the label line and ignores the count (tools that drop columns leave it stale), so a
+    # count that fits neither is noted, not refused: every row is still checked against the
+    # labels below.
     if n_columns_declared is not None and n_columns_declared not in (n_cols, n_cols - 1):
-        raise DataError(
-            f"header says nColumns={n_columns_declared} but the label line has {n_cols} columns",
-            spath,
-            j + 1,
+        notes.append(
+            f"header says nColumns={n_columns_declared} but the label line has {n_cols} columns "
+            f"(time included); read by the label line, as OpenSim does"
         )
 
     rows: list[list[str]] = []
@@ -389,11 +423,17 @@ def read_table(
             column="time",
         )
     if n_rows_declared is not None and n_rows_declared != len(rows):
-        log.warning("%s: header says nRows=%d, file has %d rows", spath, n_rows_declared, len(rows))
+        notes.append(f"header says nRows={n_rows_declared}, the file has {len(rows)} rows")
+    for note in notes:
+        log.warning("%s: %s", spath, note)
 
     data = values[:, 1:]
     if angular_columns is None:
-        angular = tuple(lab for lab in labels if not is_translational_label(lab))
+        angular = tuple(
+            lab
+            for lab, src in zip(labels, source_labels, strict=True)
+            if _may_be_angle(src) and not is_translational_label(lab)
+        )
     else:
         wanted = set(angular_columns)
         angular = tuple(lab for lab in labels if lab in wanted)
@@ -412,6 +452,7 @@ def read_table(
         angular_columns=angular if in_degrees else (),
         source_labels=tuple(source_labels),
         path=spath,
+        notes=tuple(notes),
     )
 
 
