@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +36,9 @@ _CAUSAL = typer.Option(
 _ENVELOPES = typer.Option(
     None,
     "--envelopes/--raw",
-    help="The input holds processed envelopes (pass through) or raw EMG. "
-    "By default: envelopes if the header says so or the rate is below 500 Hz.",
+    help="The input holds processed envelopes (pass through) or raw EMG. By default the "
+    "samples decide (sign, mean/SD, spectrum; a header nmbc_emg_stage=envelope); rectified or "
+    "ambiguous input is refused.",
     show_default=False,
 )
 _CHANNELS = typer.Option(
@@ -113,6 +117,19 @@ def _kind(rec, envelopes: bool | None) -> tuple[str, str]:
     if envelopes is False:
         return "raw", "--raw given"
     return detect_input_kind(rec)
+
+
+@contextmanager
+def _own_warnings() -> Iterator[None]:
+    # The processor logs what it notes (values above one, a processed-looking input filtered
+    # as raw); this command prints those itself, once, in its own words.
+    lg = logging.getLogger("nmbc.emg.processor")
+    old = lg.level
+    lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        lg.setLevel(old)
 
 
 def _say(msg: str) -> None:
@@ -221,7 +238,11 @@ def _process(
     if mvc:
         peaks, policy, settings = _fit_or_load_mvc(mvc, settings, kind, chans, above_one, envelopes)
     proc = EmgProcessor(settings, peaks, above_one=policy)
-    result = proc.process(rec)
+    with _own_warnings():
+        result = proc.process(rec)
+    for note in result.notes:
+        if note.startswith("filtering as raw EMG"):
+            _say(f"WARNING: {note}" + (" (--raw given)" if envelopes is False else ""))
     if result.design is not None:
         d = result.design
         band_txt = "off" if d.band_hz is None else f"{d.band_hz[0]:g}–{d.band_hz[1]:g} Hz"

@@ -32,7 +32,7 @@ from scipy import signal
 
 from nmbc.emg import _kernels as K  # noqa: N812
 from nmbc.emg.filters import ChainDesign, design_chain
-from nmbc.emg.recording import EmgRecording, as_recording
+from nmbc.emg.recording import EmgRecording, as_recording, stage_warning
 from nmbc.emg.settings import EmgSettings
 from nmbc.errors import ConfigError, DataError
 
@@ -403,6 +403,7 @@ class EmgProcessor:
         peaks = self._peaks(rec.names)
         _check_finite(rec)
         design = design_chain(s, rec.rate)
+        warned = _warn_if_processed(rec, s)
         x = rec.values.copy()
         if s.input == "raw":
             if s.offset == "mean":
@@ -416,7 +417,7 @@ class EmgProcessor:
             if s.floor_zero:
                 np.maximum(x, 0.0, out=x)
         mode = "zero-phase" if s.input == "raw" else "pass-through"
-        return self._finish(rec, x, peaks, design, mode)
+        return self._finish(rec, x, peaks, design, mode, warned=warned)
 
     def process_causal(
         self, data: Any, rate: float | None = None, names: Sequence[str] | None = None
@@ -429,11 +430,18 @@ class EmgProcessor:
         rec = as_recording(data, rate, names)
         self._peaks(rec.names)
         _check_finite(rec)
+        warned = _warn_if_processed(rec, s)
         stream = self.stream(rec.names, rec.rate)
         y = stream.process(rec.values)
         design = stream.design
         res = self._finish(
-            rec, y, None, design, "causal" if s.input == "raw" else "pass-through", already=stream
+            rec,
+            y,
+            None,
+            design,
+            "causal" if s.input == "raw" else "pass-through",
+            already=stream,
+            warned=warned,
         )
         return res
 
@@ -445,9 +453,10 @@ class EmgProcessor:
         design: ChainDesign,
         mode: str,
         already: EmgStream | None = None,
+        warned: str | None = None,
     ) -> EmgResult:
         s = self._settings()
-        notes = list(design.notes)
+        notes = list(design.notes) + ([warned] if warned else [])
         if already is not None:
             above = already.last_above
             peaks = already.peaks
@@ -527,6 +536,17 @@ def _filtfilt(sos: np.ndarray | None, x: np.ndarray, what: str, rec: EmgRecordin
             rec.source or None,
         )
     return signal.sosfiltfilt(sos, x, axis=0)
+
+
+def _warn_if_processed(rec: EmgRecording, s: EmgSettings) -> str | None:
+    # Filtering as raw what looks rectified or enveloped destroys it (2 kHz envelopes taken for
+    # raw EMG by their rate): say so loudly, whoever decided that the input is raw.
+    if s.input != "raw" or (s.band_hz is None and not s.rectify):
+        return None
+    msg = stage_warning(rec)
+    if msg:
+        log.warning("%s: %s", rec.source or "EMG", msg)
+    return msg
 
 
 def _check_finite(rec: EmgRecording) -> None:
