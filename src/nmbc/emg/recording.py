@@ -330,8 +330,8 @@ def channel_evidence(rec: EmgRecording) -> list[ChannelEvidence]:
     :data:`SMOOTH_SHARE` of its power below :data:`SPLIT_HZ` is smooth like an envelope.
     Swinging negative and not smooth: raw. Non-negative and smooth: envelope. Non-negative
     and not smooth: rectified, unless mean/SD ≥ :data:`OFFSET_MEAN_SD` (raw EMG on a DC
-    offset). Smooth but negative: unclear. The spectrum needs a rate above 2 × :data:`SPLIT_HZ`; below it only
-    the sign speaks.
+    offset). Smooth but negative: unclear. The spectrum needs a rate above
+    2 × :data:`SPLIT_HZ`; below it only the sign speaks.
     """
     from scipy import signal as sps
 
