@@ -96,3 +96,85 @@ def opensim45_coordinates_text(n_coords: int = 16) -> tuple[str, list[str], np.n
             "inDegrees=no", "nRows=5", "nColumns=40", "endheader"]  # fmt: skip
     rows = ["\t".join(f"{x:.12g}" for x in [0.01 * i, *values[i]]) for i in range(5)]
     return "\n".join([*head, "\t".join(["time", *labels]), *rows]) + "\n", coords, values
+
+
+def write_lab_trial(
+    folder: Path,
+    walk36: Path,
+    *,
+    seconds: float | None = 12.0,
+    emg_rate: float = 2000.0,
+    grf_rate: float = 1000.0,
+    toml: bool = True,
+) -> dict[str, Path]:
+    """Write a Rajagopal-style lab's trial of walk36 into ``folder`` (see the module docstring).
+
+    Returns the paths: ``coordinates``, ``emg``, ``grf``, ``id`` and (``toml``) ``trial``, a
+    trial TOML naming them. ``seconds`` keeps the first seconds of walk36 (``None``: all).
+    """
+    from scipy.interpolate import PchipInterpolator
+
+    from nmbc.io.sto import read_table
+
+    folder.mkdir(parents=True, exist_ok=True)
+    ik = read_table(walk36 / "ik.sto")  # radians inside
+    emg = read_table(walk36 / "emgFilt.sto")
+    idt = read_table(walk36 / "id.sto")
+    xld = read_table(walk36 / "XLD.mot")
+    end = ik.time[-1] if seconds is None else ik.time[0] + seconds
+    keep = ik.time <= end + 1e-9
+    t = ik.time[keep]
+    values = {}
+    for _, name in RAJAGOPAL_COORDINATES:
+        if name == "knee_angle_r_beta" or name == "knee_angle_l_beta":
+            values[name] = ik.column(name[: -len("_beta")])[keep]  # the patella follows the knee
+        elif ik.has(name):
+            values[name] = ik.column(name)[keep]
+    paths = {"coordinates": write_opensim45_coordinates(folder / "S01_walk_coordinates.sto", t,
+                                                        values)}  # fmt: skip
+    # 2 kHz envelopes: monotone interpolation (no overshoot below zero), peak 1 per channel.
+    te = np.arange(emg.time[0], min(end, emg.time[-1]) + 1e-9, 1.0 / emg_rate)
+    env = np.maximum(PchipInterpolator(emg.time, emg.data, axis=0)(te), 0.0)
+    env /= env.max(axis=0)
+    head = ["EMG envelopes", "version=3", "OpenSimVersion=4.5", "DataType=double",
+            "inDegrees=no", f"nRows={te.size}", f"nColumns={emg.n_columns + 1}"]  # fmt: skip
+    paths["emg"] = _write(folder / "S01_walk_emg_envelopes.sto", head, list(emg.labels), te, env)
+    # Force plates in OpenSim's ExternalLoads naming, at 1 kHz.
+    tg = np.arange(xld.time[0], min(end, xld.time[-1]) + 1e-9, 1.0 / grf_rate)
+    cols, labels = [], []
+    for side, prefix in (("r", ""), ("l", "l_")):
+        for q in ("vx", "vy", "vz", "px", "py", "pz"):
+            labels.append(f"ground_force_{side}_{q}")
+            cols.append(np.interp(tg, xld.time, xld.column(f"{prefix}ground_force_{q}")))
+        for q in ("x", "y", "z"):
+            labels.append(f"ground_torque_{side}_{q}")
+            cols.append(np.interp(tg, xld.time, xld.column(f"{prefix}ground_torque_{q}")))
+    head = ["grf", "version=1", f"nRows={tg.size}", f"nColumns={len(labels) + 1}", "inDegrees=no"]
+    paths["grf"] = _write(folder / "S01_walk_grf.mot", head, labels, tg, np.column_stack(cols))
+    ki = idt.time <= end + 1e-9
+    head = ["Inverse Dynamics Generalized Forces", "version=3", "OpenSimVersion=4.5",
+            "DataType=double", "inDegrees=no", f"nRows={int(ki.sum())}",
+            f"nColumns={idt.n_columns + 1}"]  # fmt: skip
+    paths["id"] = _write(
+        folder / "S01_walk_id.sto",
+        head,
+        [
+            f"{lab}_moment" if not lab.endswith(("_moment", "_force")) else lab
+            for lab in idt.source_labels
+        ],
+        idt.time[ki],
+        idt.data[ki],
+    )
+    if toml:
+        paths["trial"] = folder / "S01_walk.toml"
+        paths["trial"].write_text(
+            'name = "S01_walk"\n'
+            f'emg = "{paths["emg"].name}"\n'
+            f'angles = "{paths["coordinates"].name}"\n'
+            f'torques = "{paths["id"].name}"\n'
+            f'grf = "{paths["grf"].name}"\n'
+            "[info]\n"
+            'lab = "a Rajagopal-style lab (files written by tests/lab_files.py)"\n',
+            encoding="utf-8",
+        )
+    return paths

@@ -88,26 +88,24 @@ class EmgRecording:
         """Time from the first to the last sample, s."""
         return float(self.time[-1] - self.time[0]) if self.n_samples > 1 else 0.0
 
-    def window(self, start: float | None = None, end: float | None = None) -> EmgRecording:
-        """Samples with ``start <= t - t0 < end`` (seconds from the first sample).
+    def window(
+        self, start: float | None = None, end: float | None = None, *, file_time: bool = False
+    ) -> EmgRecording:
+        """Samples with ``start <= t - t0 < end`` (``t0`` the first sample, or 0 with
+        ``file_time``).
 
         Raises
         ------
         DataError
-            If the window holds fewer than two samples.
+            If the window reaches past the recording (as :meth:`nmbc.io.trial.Trial.window`:
+            never a silently shorter window) or holds fewer than two samples.
         """
-        rel = self.time - self.time[0]
-        mask = np.ones(self.n_samples, dtype=bool)
-        if start is not None:
-            mask &= rel >= start - 1e-9
-        if end is not None:
-            mask &= rel < end - 1e-9
-        if mask.sum() < 2:
-            raise DataError(
-                f"time window {start}:{end} s holds {int(mask.sum())} samples (the recording "
-                f"lasts {self.duration:.3f} s)",
-                self.source or None,
-            )
+        from nmbc.io.trial import _window_mask
+
+        try:
+            mask = _window_mask(self.time, start, end, file_time, "the recording")
+        except DataError as exc:
+            raise DataError(str(exc), self.source or None) from None
         return EmgRecording(
             self.names,
             self.values[mask],
@@ -214,7 +212,8 @@ def load_emg(path: str | PathLike[str], channels: Sequence[str] | None = None) -
     ----------
     path
         The file, optionally with a time window ``PATH@START:END`` (seconds from the first
-        sample, half-open, either bound may be empty), e.g. ``mvc.c3d@2:8``.
+        sample, half-open, either bound may be empty), e.g. ``mvc.c3d@2:8``, or
+        ``PATH@t=START:END`` (the file's own time). A window past the data is an error.
     channels
         Channels to keep, in this order; all by default.
 
@@ -226,8 +225,8 @@ def load_emg(path: str | PathLike[str], channels: Sequence[str] | None = None) -
     from nmbc.io.trial import parse_trial_spec
 
     spec = parse_trial_spec(path) if not Path(path).exists() else None
-    if spec is not None and (spec.start is not None or spec.end is not None):
-        return load_emg(spec.path, channels).window(spec.start, spec.end)
+    if spec is not None and spec.windowed:
+        return load_emg(spec.path, channels).window(spec.start, spec.end, file_time=spec.file_time)
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix in (".sto", ".mot"):
