@@ -161,3 +161,46 @@ def test_heel_strike_frames_leave_the_sums(stiff_subject, short_trials) -> None:
     ref, _, _ = objective_reference(model, prepared, obj.dofs, obj.settings, exclude=masks)
     assert obj.evaluate(obj.start) == pytest.approx(ref, rel=1e-9)
     assert sum(e["heel_strike_frames"] for e in obj.exclusions()) > 0
+
+
+def test_heel_strike_rule_finds_opensim_grf_names_and_says_when_it_finds_none(caplog) -> None:
+    """Issue 17 item 8: GRF in OpenSim's naming (ground_force_r_vy) is recognised; a trial
+    whose GRF has no vertical force column the rule knows, or that has no GRF, is said."""
+    import logging
+
+    from nmbc.calibration import HeelStrikeRule
+    from nmbc.io.trial import Signals, Trial
+
+    n = 50
+    t = np.arange(n) / 100.0
+    rng = np.random.default_rng(2)
+    tau = rng.normal(0, 40, size=(n, 2))
+    fv = np.abs(rng.normal(300, 300, size=(n, 2)))
+
+    def trial(grf_names, name="lab"):
+        grf = None if grf_names is None else Signals(grf_names, fv, "plates.mot")
+        return Trial(
+            name, t, Signals(("e",), np.zeros((n, 1))), Signals(("q",), np.zeros((n, 1))),
+            torques=Signals(("ankle_angle_r", "ankle_angle_l"), tau), grf=grf,
+        )  # fmt: skip
+
+    rule = HeelStrikeRule()
+    dofs = ("ankle_angle_r", "ankle_angle_l")
+    expect = np.column_stack([rule.mask(tau[:, 0], fv[:, 0], 100.0),
+                              rule.mask(tau[:, 1], fv[:, 1], 100.0)])  # fmt: skip
+    assert expect.any()
+    for names in (
+        ("ground_force_vy", "l_ground_force_vy"),
+        ("ground_force_r_vy", "ground_force_l_vy"),
+    ):
+        np.testing.assert_array_equal(rule.trial_mask(trial(names), dofs), expect)
+    with caplog.at_level(logging.WARNING, logger="nmbc.calibration.objective"):
+        assert rule.trial_mask(trial(("FP1_vy", "FP2_vy")), dofs) is None
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("ankle_angle_r of trial 'lab'" in m and "ground_force_r_vy" in m and "FP1_vy" in m
+               and "plates.mot" in m and "[rename]" in m for m in msgs)  # fmt: skip
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="nmbc.calibration.objective"):
+        assert rule.trial_mask(trial(None, "nogrf"), dofs) is None
+    assert any("trial 'nogrf'" in r.getMessage() and "no ground reaction forces" in r.getMessage()
+               for r in caplog.records)  # fmt: skip

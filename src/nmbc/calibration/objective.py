@@ -45,6 +45,7 @@ muscles is reused from the committed point.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -68,6 +69,8 @@ __all__ = [
     "TorqueObjective",
     "TrialFit",
 ]
+
+log = logging.getLogger(__name__)
 
 #: Row of the packed parameter matrix each calibrated kind writes.
 KIND_ROWS = {
@@ -116,7 +119,11 @@ class HeelStrikeRule:
     dilate_s
         Widening of each excluded run, s.
     grf_columns
-        ``(DOF, vertical force column)`` pairs: which foot's force bounds which DOF.
+        ``(DOF, vertical force column)`` pairs: which foot's force bounds which DOF. A DOF may
+        be listed with several candidate columns; the first the trial has is used. By default
+        the CEINMS-RT example names (``ground_force_vy`` right, ``l_ground_force_vy`` left) and
+        OpenSim's ``ExternalLoads`` convention (``ground_force_r_vy``, ``ground_force_l_vy``);
+        other names are mapped in the trial (a trial TOML's ``[rename] grf = {...}``).
     """
 
     heel_lever_m: float = 0.10
@@ -125,14 +132,47 @@ class HeelStrikeRule:
     dilate_s: float = 0.02
     grf_columns: tuple[tuple[str, str], ...] = (
         ("ankle_angle_r", "ground_force_vy"),
+        ("ankle_angle_r", "ground_force_r_vy"),
+        ("ankle_angle_r", "r_ground_force_vy"),
         ("ankle_angle_l", "l_ground_force_vy"),
+        ("ankle_angle_l", "ground_force_l_vy"),
     )
 
     def column(self, dof: str) -> str | None:
-        """The vertical force column for ``dof`` (``None``: the rule does not apply)."""
-        for d, c in self.grf_columns:
-            if d == dof:
+        """The first candidate vertical force column for ``dof`` (``None``: the rule does not
+        apply)."""
+        cols = self.columns(dof)
+        return cols[0] if cols else None
+
+    def columns(self, dof: str) -> tuple[str, ...]:
+        """Every candidate vertical force column for ``dof``, in order of preference."""
+        return tuple(c for d, c in self.grf_columns if d == dof)
+
+    def _lookup(self, trial: Any, dof: str) -> str | None:
+        # The first candidate the trial has; a DOF the rule covers without one is said.
+        cands = self.columns(dof)
+        if not cands:
+            return None
+        grf = getattr(trial, "grf", None)
+        name = getattr(trial, "name", "trial")
+        if grf is None:
+            log.warning(
+                "heel-strike rule not applied to %s of trial '%s': the trial has no ground "
+                "reaction forces (a GRF file: grf = ... in a trial TOML, --grf, or XLD.mot in "
+                "the folder)",
+                dof, name,
+            )  # fmt: skip
+            return None
+        for c in cands:
+            if c in grf:
                 return c
+        log.warning(
+            "heel-strike rule not applied to %s of trial '%s': no vertical force column in %s "
+            "(looked for %s; it has %s); map yours with [rename] grf = { YOURS = \"%s\" } in a "
+            "trial TOML",
+            dof, name, grf.source or "its GRF", ", ".join(cands),
+            ", ".join(grf.names[:12]) + (", ..." if len(grf.names) > 12 else ""), cands[0],
+        )  # fmt: skip
         return None
 
     def mask(self, torque: np.ndarray, vertical_force: np.ndarray, rate: float) -> np.ndarray:
@@ -152,16 +192,17 @@ class HeelStrikeRule:
     def trial_mask(self, trial: Any, dofs: Sequence[str]) -> np.ndarray | None:
         """``(n_frames, len(dofs))`` excluded frames of a :class:`~nmbc.io.trial.Trial`, or
         ``None`` when it has no ground reaction forces or no DOF has a column here."""
-        grf = getattr(trial, "grf", None)
-        if grf is None or trial.torques is None:
+        if trial.torques is None:
             return None
         out = np.zeros((trial.n_frames, len(dofs)), dtype=bool)
         used = False
         for j, d in enumerate(dofs):
-            col = self.column(d)
-            if col is None or col not in grf or d not in trial.torques:
+            if d not in trial.torques:
                 continue
-            out[:, j] = self.mask(trial.torques[d], grf[col], trial.rate)
+            col = self._lookup(trial, d)
+            if col is None:
+                continue
+            out[:, j] = self.mask(trial.torques[d], trial.grf[col], trial.rate)
             used = True
         return out if used else None
 
