@@ -12,6 +12,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table as RichTable
 
+from nmbc.cli import _trial_options as T  # noqa: N812
 from nmbc.cli._common import console, err_console, print_json
 from nmbc.errors import ConfigError
 
@@ -30,9 +31,16 @@ def register(app: typer.Typer) -> None:
     def calibrate_cmd(
         subject: Path = typer.Argument(..., help="Subject file (.toml) to calibrate."),
         trials: list[str] = typer.Argument(
-            ..., help="Trial folders with id.sto, each as PATH or PATH@START:END (seconds)."
+            None,
+            help="Trials with inverse dynamics: folders or trial TOMLs, each as PATH, "
+            "PATH@START:END or PATH@t=START:END (file time); --emg/--angles/--torques/--grf "
+            "add one trial made of those files.",
         ),
         output: Path = typer.Option(..., "--output", "-o", help="Calibrated subject to write."),
+        emg: Path = T.EMG,
+        angles: Path = T.ANGLES,
+        torques: Path = T.TORQUES,
+        grf: Path = T.GRF,
         seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same result)."),
         dofs: list[str] = typer.Option(
             [], "--dofs", help="DOFs to fit (default: every DOF with inverse dynamics)."
@@ -107,6 +115,8 @@ def register(app: typer.Typer) -> None:
         from nmbc.model.subject import load_subject, save_subject
 
         subj = load_subject(subject)
+        trials = T.cli_trials(list(trials or []), T.explicit(emg, angles, torques, grf))
+        trial_names = [t if isinstance(t, str) else t.name for t in trials]
         if tendon is not None:
             if tendon not in ("elastic", "stiff"):
                 raise ConfigError(f"--tendon must be elastic or stiff, got '{tendon}'")
@@ -230,12 +240,12 @@ def register(app: typer.Typer) -> None:
         written = save_subject(
             result.subject,
             output,
-            header=f"nmbc subject calibrated from {subject.name} on {', '.join(trials)} "
+            header=f"nmbc subject calibrated from {subject.name} on {', '.join(trial_names)} "
             f"(seed {seed}, objective {result.objective:.6g})",
         )
         summary = {
             "output": str(written),
-            "trials": list(trials),
+            "trials": trial_names,
             "pretune": pretune_report,
             **result.summary(),
             "command_time_s": time.perf_counter() - t0,

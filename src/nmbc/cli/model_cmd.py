@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table as RichTable
 
+from nmbc.cli import _trial_options as T  # noqa: N812
 from nmbc.cli._common import console, print_json
 from nmbc.errors import ConfigError, DataError
 
@@ -35,10 +36,10 @@ def _model(subject_path: Path, tendon: str | None, mode: str | None):
     return EmgDrivenModel(subject, options=options)
 
 
-def _trial(spec: str):
-    from nmbc.io.trial import load_trial
+def _trial(spec: str | None, files: dict | None = None):
+    from nmbc.cli._trial_options import load_cli_trial
 
-    return load_trial(spec)
+    return load_cli_trial(spec, files or {})
 
 
 _TENDON = typer.Option(None, "--tendon", help="Override the subject's tendon: elastic or stiff.")
@@ -54,8 +55,12 @@ def register(app: typer.Typer) -> None:
     @app.command("estimate")
     def estimate_cmd(
         subject: Path = typer.Argument(..., help="Subject file (.toml)."),
-        trial: str = typer.Argument(..., help="Trial folder, or PATH@START:END (seconds)."),
+        trial: str = typer.Argument(None, help=T.TRIAL_HELP),
         output: Path = typer.Option(..., "--output", "-o", help="Folder for the .sto outputs."),
+        emg: Path = T.EMG,
+        angles: Path = T.ANGLES,
+        torques: Path = T.TORQUES,
+        grf: Path = T.GRF,
         stiffness: bool = typer.Option(False, "--stiffness", help="Also write joint stiffness."),
         tendon: str = _TENDON,
         mode: str = _MODE,
@@ -64,7 +69,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Joint torques and muscle outputs over a trial, written as OpenSim .sto files."""
         model = _model(subject, tendon, mode)
-        tr = _trial(trial)
+        tr = _trial(trial, T.explicit(emg, angles, torques, grf))
         t0 = time.perf_counter()
         est = model.estimate(tr, stiffness=stiffness, strict=strict)
         elapsed = time.perf_counter() - t0
@@ -95,7 +100,11 @@ def register(app: typer.Typer) -> None:
     @app.command("evaluate")
     def evaluate_cmd(
         subject: Path = typer.Argument(..., help="Subject file (.toml)."),
-        trial: str = typer.Argument(..., help="Trial folder with id.sto, or PATH@START:END."),
+        trial: str = typer.Argument(None, help=T.TRIAL_HELP + " It needs inverse dynamics."),
+        emg: Path = T.EMG,
+        angles: Path = T.ANGLES,
+        torques: Path = T.TORQUES,
+        grf: Path = T.GRF,
         tendon: str = _TENDON,
         mode: str = _MODE,
         strict: bool = _STRICT,
@@ -108,7 +117,7 @@ def register(app: typer.Typer) -> None:
         from nmbc.model.metrics import SpikeRule, compare_torques
 
         model = _model(subject, tendon, mode)
-        tr = _trial(trial)
+        tr = _trial(trial, T.explicit(emg, angles, torques, grf))
         if tr.torques is None:
             raise DataError("the trial has no inverse-dynamics torques (id.sto)", trial)
         if spike_k <= 0:
