@@ -23,6 +23,7 @@ Presets
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -42,6 +43,8 @@ __all__ = [
     "parse_parameter_list",
     "resolve_parameters",
 ]
+
+log = logging.getLogger(__name__)
 
 #: Parameter kinds calibration can change (fields of the subject's muscle tables).
 KINDS = (
@@ -285,8 +288,8 @@ def resolve_parameters(
     """The annealer's coordinates for ``specs`` on ``subject``'s muscles ``muscles``.
 
     A coordinate shared by several muscles (group or global) starts at the mean of their values;
-    a starting value outside the bounds is moved to the nearest bound (and logged by the
-    calibrator).
+    a starting value outside the bounds is moved to the nearest bound, with a logged warning
+    naming the coordinate, the value and the range.
 
     Raises
     ------
@@ -331,12 +334,19 @@ def resolve_parameters(
                 lo, hi = start * spec.lower, start * spec.upper
             else:
                 lo, hi = spec.lower, spec.upper
+            clamped = float(min(max(start, lo), hi))
+            if clamped != start:
+                log.warning(
+                    "calibration: %s of subject '%s' starts at %.6g, outside its range "
+                    "[%.6g, %.6g]: the search starts at %.6g",
+                    label, subject.name, start, lo, hi, clamped,
+                )  # fmt: skip
             coords.append(
                 CalibrationCoordinate(
                     label=label,
                     kind=spec.kind,
                     muscles=tuple(index[m] for m in ms),
-                    start=float(min(max(start, lo), hi)),
+                    start=clamped,
                     lower=float(lo),
                     upper=float(hi),
                 )

@@ -158,11 +158,18 @@ def register(app: typer.Typer) -> None:
         subject_file: Path = typer.Argument(..., help="Subject file (.toml)."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
-        """Validate a subject file and summarise it."""
-        from nmbc.model.subject import load_subject
+        """Validate a subject file and its geometry file, and summarise them."""
+        from nmbc.model.subject import check_geometry, load_subject
 
         subject = load_subject(subject_file)
+        geo = check_geometry(subject)
         if as_json:
-            print_json({"valid": True, **_summary(subject)})
+            print_json({"valid": True, **_summary(subject), "geometry_file": geo})
         else:
             _print_summary(subject)
+            console.print(
+                f"geometry {geo['path']}: {len(geo['muscles'])} muscles, coordinates "
+                f"{', '.join(geo['coordinates'])}; every muscle and DOF of the subject is in it",
+                highlight=False,
+                soft_wrap=True,
+            )

@@ -34,6 +34,7 @@ __all__ = [
     "MuscleEntry",
     "Subject",
     "SubjectFile",
+    "check_geometry",
     "load_subject",
     "save_subject",
 ]
@@ -350,6 +351,50 @@ class Subject:
             },
             self.path,
         )
+
+
+def check_geometry(subject: Subject) -> dict[str, Any]:
+    """Open the subject's geometry file and check it holds every muscle and DOF.
+
+    Returns
+    -------
+    dict
+        ``path``, ``muscles`` and ``coordinates`` of the geometry file.
+
+    Raises
+    ------
+    ConfigError
+        Naming the subject file and the geometry file: the file is missing, not a geometry
+        file (garbage JSON, wrong schema), or lacks muscles or DOFs of the subject (named).
+    """
+    src = str(subject.path) if subject.path is not None else f"subject '{subject.name}'"
+    path = subject.geometry_path
+    if not path.is_file():
+        raise ConfigError(f"{src}: geometry: file not found: {path}")
+    try:
+        from nmbc.geometry import Geometry  # type: ignore[attr-defined]
+    except ImportError as exc:  # pragma: no cover - the geometry stage is part of nmbc
+        raise ConfigError(f"{src}: geometry: nmbc.geometry is not available") from exc
+    from nmbc.errors import DataError
+
+    try:
+        geo = Geometry.load(path)
+    except DataError as exc:
+        raise ConfigError(f"{src}: geometry: {exc}") from None
+    gm, gc = tuple(geo.muscle_names), tuple(geo.coordinate_names)
+    problems = []
+    missing = [m for m in subject.muscle_names if m not in gm]
+    if missing:
+        problems.append(f"muscles {', '.join(missing)} have no path in it")
+    missing = [d for d in subject.dof_names if d not in gc]
+    if missing:
+        problems.append(f"DOFs {', '.join(missing)} are not coordinates of it")
+    if problems:
+        raise ConfigError(
+            f"{src}: geometry {path}: {'; '.join(problems)} (it has muscles {', '.join(gm)}; "
+            f"coordinates {', '.join(gc)})"
+        )
+    return {"path": str(path), "muscles": list(gm), "coordinates": list(gc)}
 
 
 def load_subject(path: str | PathLike[str]) -> Subject:
