@@ -235,14 +235,17 @@ def restrict_subject(subject: Subject, dofs: Sequence[str]) -> Subject:
             if m not in keep:
                 keep.append(m)
     keep = [m for m in data.muscles if m in keep]  # file order
+    # Channels that drive a kept muscle, or feed a kept muscle's synergy.
+    feeds = {c for m in keep if m in data.excitations for c in data.excitations[m].synergy or {}}
     channels = {}
     for ch, ms in data.channels.items():
         sub = [m for m in ms if m in keep]
-        if sub:
+        if sub or ch in feeds:
             channels[ch] = sub
     raw = data.model_dump(exclude_none=True)
     raw["dofs"] = {d: list(data.dofs[d]) for d in dofs}
     raw["channels"] = channels
+    raw["excitations"] = {m: v for m, v in raw.get("excitations", {}).items() if m in keep}
     raw["muscles"] = {m: raw["muscles"][m] for m in keep}
     raw["emg"]["mvc"] = {c: v for c, v in raw["emg"].get("mvc", {}).items() if c in channels}
     return Subject.from_dict(raw, subject.path)

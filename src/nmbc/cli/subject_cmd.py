@@ -38,6 +38,7 @@ def _summary(subject) -> dict:
         "muscles": list(subject.muscle_names),
         "dofs": {k: list(v) for k, v in subject.data.dofs.items()},
         "channels": {k: list(v) for k, v in subject.data.channels.items()},
+        "excitation_sources": subject.excitation_sources(),
         "strength_groups": {k: list(v) for k, v in subject.strength_groups().items()},
         "model": subject.data.model.model_dump(exclude_none=True),
     }
@@ -167,6 +168,17 @@ def register(app: typer.Typer) -> None:
             print_json({"valid": True, **_summary(subject), "geometry_file": geo})
         else:
             _print_summary(subject)
+            own = {
+                m: t
+                for m, t in subject.excitation_sources().items()
+                if not t.startswith(("channel", "mean"))
+            }
+            if own:
+                console.print(
+                    "without EMG of their own: " + "; ".join(f"{m}: {t}" for m, t in own.items()),
+                    highlight=False,
+                    soft_wrap=True,
+                )
             console.print(
                 f"geometry {geo['path']}: {len(geo['muscles'])} muscles, coordinates "
                 f"{', '.join(geo['coordinates'])}; every muscle and DOF of the subject is in it",

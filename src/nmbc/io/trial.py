@@ -244,20 +244,29 @@ class Trial:
         return float(self.time[-1] - self.time[0]) if self.n_frames > 1 else 0.0
 
     def window(
-        self, start: float | None = None, end: float | None = None, *, file_time: bool = False
+        self,
+        start: float | None = None,
+        end: float | None = None,
+        *,
+        file_time: bool = False,
+        strict: bool = False,
     ) -> Trial:
         """Frames with ``start <= t - t0 < end``: ``t0`` the first frame, or 0 with
         ``file_time`` (bounds in the files' own time).
 
+        ``strict`` (what a window given as ``PATH@START:END`` gets from :func:`load_trial`):
+        a window reaching past the data is an error. Without it an END past the data means
+        "to the end" (``trial.window(0.5, math.inf)``), logged at INFO level.
+
         Raises
         ------
         DataError
-            If the window reaches past the data (END more than one frame step or
-            :data:`WINDOW_SLACK_S` after the last frame; START after it or, in file time,
-            before the first frame), or holds fewer than two frames. The message names the
-            trial, its span and its duration.
+            If the window holds fewer than two frames, or, with ``strict``, reaches past the
+            data (END more than one frame step or :data:`WINDOW_SLACK_S` after the last
+            frame; START after it or, in file time, before the first frame). The message
+            names the trial, its span and its duration.
         """
-        mask = _window_mask(self.time, start, end, file_time, f"trial '{self.name}'")
+        mask = _window_mask(self.time, start, end, file_time, f"trial '{self.name}'", strict=strict)
         return replace(
             self,
             name=f"{self.name}@{_window_text(start, end, file_time)}",
@@ -270,9 +279,18 @@ class Trial:
 
 
 def _window_mask(
-    time: np.ndarray, start: float | None, end: float | None, file_time: bool, what: str
+    time: np.ndarray,
+    start: float | None,
+    end: float | None,
+    file_time: bool,
+    what: str,
+    *,
+    strict: bool = True,
 ) -> np.ndarray:
-    """Frames of ``[start, end)`` (from the first frame, or in file time); errors name ``what``."""
+    """Frames of ``[start, end)`` (from the first frame, or in file time); errors name ``what``.
+
+    ``strict``: a window past the data is an error (else it is cut to the data, logged).
+    """
     n = time.shape[0]
     t0 = 0.0 if file_time else float(time[0])
     rel = time - t0
@@ -287,18 +305,23 @@ def _window_mask(
     )
     window = _window_text(start, end, file_time)
     slack = max(step, WINDOW_SLACK_S)
+    past = []
     if end is not None and end > last + slack + 1e-9:
-        raise DataError(
+        past.append(
             f"time window {window} ends at {end:g} s, past the data: {span}; "
             "give an END within it or leave it open (START:)"
         )
-    if start is not None and start > last:
-        raise DataError(f"time window {window} starts at {start:g} s, after the data: {span}")
     if file_time and start is not None and start < first - slack - 1e-9:
-        raise DataError(
+        past.append(
             f"time window {window} starts at {start:g} s, before the data: {span}; "
             "give a START within it or leave it open (:END)"
         )
+    if past and strict:
+        raise DataError(past[0])
+    if start is not None and start > last:
+        raise DataError(f"time window {window} starts at {start:g} s, after the data: {span}")
+    for msg in past:
+        log.info("%s (cut to the data)", msg)
     mask = np.ones(n, dtype=bool)
     if start is not None:
         mask &= rel >= start - 1e-9
@@ -625,7 +648,7 @@ def load_trial(
         sources={k: str(p) for k, p in paths.items() if p is not None},
     )
     if spec is not None and spec.windowed:
-        trial = trial.window(spec.start, spec.end, file_time=spec.file_time)
+        trial = trial.window(spec.start, spec.end, file_time=spec.file_time, strict=True)
     return trial
 
 

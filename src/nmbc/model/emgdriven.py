@@ -1,6 +1,7 @@
 """The EMG-driven model: EMG envelopes and joint angles in, joint torques out.
 
-Pipeline (Methods II-A): envelopes → excitations (÷ MVC peak per channel, channel → muscle mean)
+Pipeline (Methods II-A): envelopes → excitations (÷ MVC peak per channel, channel → muscle mean;
+muscles without EMG: a constant or a synergy of channels, ``[excitations]`` of the subject)
 → activations (Appendix A, optional delay and neural recursion) → geometry (muscle-tendon
 lengths and moment arms from the joint angles) → Hill-type muscle-tendon units (Appendices B–C)
 → joint torques ``τ_j = Σ_i F_i r_ij`` over the muscles listed for DOF ``j``.
@@ -354,8 +355,25 @@ class EmgDrivenModel:
         return x
 
     def muscle_excitations(self, emg: Signals) -> np.ndarray:
-        """Muscle excitations ``(n_frames, n_muscles)`` (mean of each muscle's channels)."""
-        return self.channel_excitations(emg) @ self.subject.mixing().T
+        """Muscle excitations ``(n_frames, n_muscles)``: the mean of each muscle's channels,
+        or its ``[excitations]`` source (a synergy's weighted sum of channel excitations, or a
+        constant)."""
+        x = self.channel_excitations(emg) @ self.subject.mixing().T
+        const = self.subject.constant_excitations()
+        return x + const[None, :] if const.any() else x
+
+    def mixing_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The streaming step's mixing ``(n_muscles, n_inputs)`` and input scales
+        ``(n_inputs,)``: the channels (scale ``1 / MVC peak``), then, if a muscle has a
+        non-zero constant excitation, one always-on input whose column holds the constants
+        (the compiled step feeds it 1)."""
+        W = self.subject.mixing()
+        inv = 1.0 / self.subject.mvc()
+        const = self.subject.constant_excitations()
+        if const.any():
+            W = np.column_stack([W, const])
+            inv = np.append(inv, 1.0)
+        return np.ascontiguousarray(W), inv
 
     def _poses(self, angles: Signals) -> np.ndarray:
         return np.ascontiguousarray(angles.select(self.coordinate_names), dtype=float)
@@ -741,6 +759,8 @@ class ModelStepper:
         n_geo = len(geo.muscle_names)
         n_c = len(geo.coordinate_names)
         n_ch = len(model.channel_names)
+        W_in, inv_in = model.mixing_inputs()
+        n_in = W_in.shape[1]  # channels (+ an always-on input for constant excitations)
         n_dof = len(model.dof_names)
         self._n_channels = n_ch
         self._n_coords = n_c
@@ -752,7 +772,7 @@ class ModelStepper:
         # Every block lives in one float and one int buffer (see _model_step_packed); the
         # attributes below are views on them.
         fblocks = [
-            (kern.H_F_INVMVC, (n_ch,)), (kern.H_F_W, (n_m, n_ch)), (kern.H_F_P, self._P.shape),
+            (kern.H_F_INVMVC, (n_in,)), (kern.H_F_W, (n_m, n_in)), (kern.H_F_P, self._P.shape),
             (kern.H_F_SETS, self._sets.shape), (kern.H_F_BX, self._bx.shape),
             (kern.H_F_CF, self._cf.shape), (kern.H_F_S, (kern.N_STATE, n_m)),
             (kern.H_F_SNEW, (kern.N_STATE, n_m)), (kern.H_F_HU, (n_m, size)),
@@ -768,7 +788,7 @@ class ModelStepper:
         ]  # fmt: skip
         header = np.zeros(kern.N_HEADER, dtype=np.int64)
         header[[kern.H_M, kern.H_NCH, kern.H_NDOF, kern.H_K, kern.H_NB, kern.H_NGEO, kern.H_NC]] = (
-            n_m, n_ch, n_dof, size, nb, n_geo, n_c,
+            n_m, n_in, n_dof, size, nb, n_geo, n_c,
         )  # fmt: skip
         n_f = sum(int(np.prod(shape)) for _, shape in fblocks)
         n_i = kern.N_HEADER + sum(int(np.prod(shape)) for _, shape in iblocks)
@@ -788,8 +808,8 @@ class ModelStepper:
             views[key] = self._I[off : off + size_b].reshape(shape)
             off += size_b
         self._I[: kern.N_HEADER] = header
-        views[kern.H_F_INVMVC][:] = 1.0 / model.subject.mvc()
-        views[kern.H_F_W][:] = model.subject.mixing()
+        views[kern.H_F_INVMVC][:] = inv_in
+        views[kern.H_F_W][:] = W_in
         views[kern.H_F_P][:] = self._P
         views[kern.H_F_SETS][:] = self._sets
         views[kern.H_F_BX][:] = self._bx

@@ -30,6 +30,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "CurvePoints",
     "EmgSettings",
+    "ExcitationSource",
     "ModelSettings",
     "MuscleEntry",
     "Subject",
@@ -133,6 +134,36 @@ class EmgSettings(BaseModel):
     processing: dict[str, Any] = Field(default_factory=dict)
 
 
+class ExcitationSource(BaseModel):
+    """Where a muscle without EMG of its own gets its excitation (``[excitations]`` table).
+
+    Exactly one of:
+
+    ``constant``
+        A fixed excitation in [0, 1] (``0``: the muscle is passive, its force only the
+        passive and damping parts).
+    ``synergy``
+        A weighted sum of recorded channels' excitations (each channel's envelope ÷ its MVC
+        peak, clipped as the channel is), ``u = Σ_c w_c · e_c``, weights in (0, 10]; the sum
+        is not clipped (weights summing to more than 1 can exceed 1).
+    """
+
+    model_config = _STRICT
+
+    constant: Finite | None = Field(default=None, ge=0, le=1, description="excitation, 0-1")
+    synergy: dict[str, Annotated[Finite, Field(gt=0, le=10)]] | None = Field(
+        default=None, description="channel -> weight"
+    )
+
+    @model_validator(mode="after")
+    def _one(self) -> ExcitationSource:
+        if (self.constant is None) == (self.synergy is None):
+            raise ValueError("give exactly one of 'constant' or 'synergy'")
+        if self.synergy is not None and not self.synergy:
+            raise ValueError("synergy: name at least one channel with its weight")
+        return self
+
+
 class CurvePoints(BaseModel):
     """Points of one normalised force curve."""
 
@@ -172,6 +203,9 @@ class SubjectFile(BaseModel):
     model: ModelSettings = Field(default_factory=ModelSettings)
     dofs: dict[str, list[str]] = Field(min_length=1)
     channels: dict[str, list[str]] = Field(min_length=1)
+    excitations: dict[str, ExcitationSource] = Field(
+        default_factory=dict, description="muscles without EMG: constant or synergy"
+    )
     emg: EmgSettings = Field(default_factory=EmgSettings)
     muscles: dict[str, MuscleEntry] = Field(min_length=1)
     curves: CurveOverrides | None = None
@@ -187,19 +221,36 @@ class SubjectFile(BaseModel):
                     raise ValueError(f"dofs.{dof}: muscle '{m}' is not in [muscles]")
             if len(set(members)) != len(members):
                 raise ValueError(f"dofs.{dof}: a muscle is listed twice")
-        driven: set[str] = set()
+        in_synergy = {c for src in self.excitations.values() for c in (src.synergy or {})}
+        driven: dict[str, str] = {}
         for ch, members in self.channels.items():
-            if not members:
+            if not members and ch not in in_synergy:
                 raise ValueError(f"channels.{ch}: drives no muscle")
             for m in members:
                 if m not in names:
                     raise ValueError(f"channels.{ch}: muscle '{m}' is not in [muscles]")
-            driven.update(members)
-        missing = [m for m in self.muscles if m not in driven]
+                driven.setdefault(m, ch)
+        for m, src in self.excitations.items():
+            if m not in names:
+                raise ValueError(f"excitations.{m}: not a muscle in [muscles]")
+            if m in driven:
+                raise ValueError(
+                    f"excitations.{m}: the muscle is also driven by channel '{driven[m]}'; give "
+                    "it either a channel or an excitation source"
+                )
+            for c in src.synergy or {}:
+                if c not in self.channels:
+                    raise ValueError(
+                        f"excitations.{m}.synergy: '{c}' is not a channel in [channels] "
+                        "(a channel used only in synergies is listed with no muscles: "
+                        f"{c} = [])"
+                    )
+        missing = [m for m in self.muscles if m not in driven and m not in self.excitations]
         if missing:
             raise ValueError(
-                "every muscle needs a channel (map a muscle without EMG of its own to another "
-                f"channel explicitly): no channel drives {', '.join(missing)}"
+                "every muscle needs a channel or an excitation source (a muscle without EMG "
+                "of its own: a constant or a synergy of channels under [excitations]): no "
+                f"channel drives {', '.join(missing)}"
             )
         for ch in self.emg.mvc:
             if ch not in self.channels:
@@ -314,13 +365,52 @@ class Subject:
         )
 
     def mixing(self) -> np.ndarray:
-        """Channel → muscle weights ``(n_muscles, n_channels)``: the mean of a muscle's channels."""
+        """Channel → muscle weights ``(n_muscles, n_channels)``.
+
+        A muscle driven by channels gets their mean; a muscle with a ``synergy`` its weights;
+        a muscle with a ``constant`` a zero row (see :meth:`constant_excitations`).
+        """
         W = np.zeros((len(self.muscle_names), len(self.channel_names)))
         index = {m: i for i, m in enumerate(self.muscle_names)}
+        col = {c: k for k, c in enumerate(self.channel_names)}
         for c, members in enumerate(self.data.channels.values()):
             for m in members:
                 W[index[m], c] = 1.0
-        return W / W.sum(axis=1, keepdims=True)
+        sums = W.sum(axis=1, keepdims=True)
+        W = np.divide(W, sums, out=np.zeros_like(W), where=sums > 0)
+        for m, src in self.data.excitations.items():
+            for c, w in (src.synergy or {}).items():
+                W[index[m], col[c]] = w
+        return W
+
+    def constant_excitations(self) -> np.ndarray:
+        """Fixed excitation per muscle ``(n_muscles,)`` (0 for muscles driven by EMG)."""
+        u = np.zeros(len(self.muscle_names))
+        index = {m: i for i, m in enumerate(self.muscle_names)}
+        for m, src in self.data.excitations.items():
+            if src.constant is not None:
+                u[index[m]] = src.constant
+        return u
+
+    def excitation_sources(self) -> dict[str, str]:
+        """Per muscle, where its excitation comes from, in words (for summaries)."""
+        out: dict[str, list[str]] = {m: [] for m in self.muscle_names}
+        for ch, members in self.data.channels.items():
+            for m in members:
+                out[m].append(ch)
+        text = {}
+        for m, chans in out.items():
+            src = self.data.excitations.get(m)
+            if src is None:
+                text[m] = (
+                    f"channel {chans[0]}" if len(chans) == 1 else "mean of " + ", ".join(chans)
+                )
+            elif src.constant is not None:
+                text[m] = f"constant {src.constant:g}"
+            else:
+                syn = src.synergy or {}
+                text[m] = "synergy " + " + ".join(f"{w:g}·{c}" for c, w in syn.items())
+        return text
 
     def mvc(self) -> np.ndarray:
         """Peak envelope per channel (1 where the file gives none)."""
@@ -465,8 +555,19 @@ def save_subject(
     ordered: dict[str, Any] = {
         k: raw[k] for k in ("schema_version", "name", "description", "geometry") if k in raw
     }
-    for k in ("model", "dofs", "channels", "emg"):
+    for k in ("model", "dofs", "channels", "excitations", "emg"):
+        if k == "excitations" and not raw.get(k):
+            continue
         ordered[k] = raw[k]
+    if "excitations" in ordered:
+        comments["excitations.__table__"] = (
+            "Muscles without EMG of their own: constant excitation (0-1) or synergy "
+            "(weighted sum of channel excitations)"
+        )
+        ordered["excitations"] = {
+            m: {**{k: v for k, v in src.items() if v is not None}, "__inline__": True}
+            for m, src in raw["excitations"].items()
+        }
     if "curves" in raw:
         ordered["curves"] = {
             k: {**v, "__inline__": True} for k, v in raw["curves"].items() if v is not None

@@ -1007,7 +1007,9 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         Channel envelopes ``(n_channels,)``, scaled by ``inv_mvc``. ``clip`` bit 1: negatives
         set to 0; bit 2: values above 1 set to 1.
     W
-        Channel → muscle mixing ``(n_muscles, n_channels)``; rows sum to 1.
+        Input → muscle mixing ``(n_muscles, n_inputs)``: the channels' mean (rows sum to 1),
+        a synergy's weights, or nothing. Columns beyond ``n_channels`` are always-on inputs of
+        value 1 (not scaled or clipped): their weight is a muscle's constant excitation.
     lengths, ma
         Geometry output for this pose: MTU lengths ``(n_geo,)`` m and moment arms
         ``(n_geo, n_coords)`` m; muscle ``m`` is geometry row ``gidx[m]``.
@@ -1019,6 +1021,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     """
     n_m = W.shape[0]
     n_ch = exc.shape[0]
+    n_in = W.shape[1]
     mode = opts[O_ACTIVATION]
     ceinms = opts[O_CEINMS] == 1
     n_bad = 0
@@ -1026,13 +1029,16 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     # Pass 1: excitations and activations.
     for m in range(n_m):
         e = 0.0
-        for c in range(n_ch):
+        for c in range(n_in):
             if W[m, c] != 0.0:
-                x = exc[c] * inv_mvc[c]
-                if x < 0.0 and (clip & 1):
-                    x = 0.0
-                elif x > 1.0 and (clip & 2):
-                    x = 1.0
+                if c < n_ch:
+                    x = exc[c] * inv_mvc[c]
+                    if x < 0.0 and (clip & 1):
+                        x = 0.0
+                    elif x > 1.0 and (clip & 2):
+                        x = 1.0
+                else:
+                    x = 1.0  # always-on input: W[m, c] is the muscle's constant excitation
                 e += W[m, c] * x
         out[X_EXCITATION, m] = e
         if P[P_DELAY, m] > 0.0:
@@ -1167,7 +1173,7 @@ def _commit(S, S_new, ring, hist_u, hist_t, tr_t, tr_l, t_now, out, trace):
 # offset of each block; nmbc.model.emgdriven builds the buffers and keeps numpy views on them.
 
 H_M = 0  # muscles
-H_NCH = 1  # EMG channels
+H_NCH = 1  # mixing inputs: the EMG channels, then one always-on input if any is constant
 H_NDOF = 2  # degrees of freedom
 H_K = 3  # excitation history length
 H_NB = 4  # curve break points per row
