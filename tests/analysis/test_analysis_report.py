@@ -66,7 +66,9 @@ def test_report_html_is_valid_and_images_are_pngs(report) -> None:
         assert data[:8] == PNG and len(data) > 10_000, src
     for href in c.links:
         assert (report.folder / href).is_file(), href
-    assert {p.name for p in report.csv} == {"table1.csv", "comparisons.csv", "strides.csv"}
+    assert {p.name for p in report.csv} == {
+        "table1.csv", "comparisons.csv", "strides.csv", "between_subjects.csv"
+    }  # fmt: skip
 
 
 def test_report_table1_has_subject_blocks_and_columns(report) -> None:

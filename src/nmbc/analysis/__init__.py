@@ -22,7 +22,16 @@ from nmbc.analysis.metrics import (
     rms,
     segment_inliers,
 )
-from nmbc.analysis.pipeline import ALL, Analysis, AnalysisOptions, Column, Comparison, analyze
+from nmbc.analysis.pipeline import (
+    ALL,
+    Analysis,
+    AnalysisOptions,
+    BetweenSubjects,
+    Column,
+    Comparison,
+    analyze,
+    between_subjects,
+)
 from nmbc.analysis.recording import (
     Recording,
     RecordingMeta,
@@ -32,9 +41,11 @@ from nmbc.analysis.recording import (
     load_recordings,
 )
 from nmbc.analysis.stats import (
+    EffectSize,
     TestOutcome,
     bonferroni_threshold,
     compare_samples,
+    effect_size,
     mixed_model_test,
     percent_change,
 )
@@ -43,9 +54,11 @@ __all__ = [
     "ALL",
     "Analysis",
     "AnalysisOptions",
+    "BetweenSubjects",
     "Column",
     "Comparison",
     "CycleData",
+    "EffectSize",
     "EventAgreement",
     "GaitCycles",
     "GaitEvents",
@@ -55,11 +68,13 @@ __all__ = [
     "Segment",
     "TestOutcome",
     "analyze",
+    "between_subjects",
     "bonferroni_threshold",
     "compare_events",
     "compare_samples",
     "cycle_data",
     "cycles_from_events",
+    "effect_size",
     "grf_heel_strikes",
     "iqr_inliers",
     "knee_events",

@@ -345,6 +345,7 @@ def fig4_rms_through_experiment(
         len(exos), 1, figsize=(13, 3.1 * len(exos)), sharey=True, squeeze=False
     )
     unit = "N·m" if quantity.startswith("torque") else ""
+    top = 0.0  # the highest stride of every panel: the shared y-axis must show them all
     for ax, exo in zip(axes[:, 0], exos, strict=True):
         labels_seen: set[str] = set()
         for cd in (c for c in cds if c.exo_condition == exo):
@@ -365,6 +366,8 @@ def fig4_rms_through_experiment(
                     )
             mid = 0.5 * (cd.starts + cd.ends) / 60.0
             v = cd.rms[quantity]
+            if np.isfinite(v).any():
+                top = max(top, float(np.nanmax(v)))
             keep = cd.inliers[quantity]  # as the analysis removes them, within each segment
             ax.plot(mid[keep], v[keep], "o", color="0.55", ms=2.5, alpha=0.7, label="stride")
             if (~keep).any():
@@ -400,8 +403,9 @@ def fig4_rms_through_experiment(
             bbox_to_anchor=(1.0, 1.04),
             ncol=4,
         )
-        _, hi = ax.get_ylim()
-        ax.set_ylim(0, hi)
+    # Set once all panels are drawn: setting it per panel froze the shared axis at the first
+    # (assisted) panel's range and clipped the non-assisted strides above it.
+    axes[0, 0].set_ylim(0, 1.06 * top if top > 0 else 1.0)
     axes[-1, 0].set_xlabel("time in the experiment (min)")
     fig.suptitle(
         f"Fig. 4 — subject {subject}: {quantity_label(quantity).lower()} RMS of every stride "
@@ -584,14 +588,6 @@ def fig8_emg_bars(analysis: Analysis) -> Any:
         ncol=2,
         bbox_to_anchor=(1.0, 1.0),
     )
-    lo = min(
-        [100.0]
-        + [
-            100 + c.change_percent
-            for c in analysis.comparisons.values()
-            if c.subject == s and c.quantity in emg and math.isfinite(c.change_percent)
-        ]
-    )
     hi = max(
         [100.0]
         + [
@@ -600,7 +596,8 @@ def fig8_emg_bars(analysis: Analysis) -> Any:
             if c.subject == s and c.quantity in emg and math.isfinite(c.change_percent)
         ]
     )
-    axes[0, 0].set_ylim(max(0.0, lo - 25), hi + 20)
+    # The bars start at 0 %: an axis cut at 20 % would make a 10 % change look like a halving.
+    axes[0, 0].set_ylim(0.0, hi + 20)
     who = "all subjects (pooled strides)" if s == ALL else f"subject {s}"
     fig.suptitle(
         f"Fig. 8 — EMG change with assistance, {who}: numbers are % change "

@@ -23,11 +23,23 @@ assisted strides with the non-assisted strides:
 
 The block ``ALL`` pools the strides of every subject (each stride weighs the same) for the
 summary figures.
+
+Strides are not independent (successive strides of a session are correlated; all strides of a
+subject share that subject), so the stride-level tests answer a within-subject question. With
+several subjects the analysis also gives the paper's between-subject view
+(:class:`BetweenSubjects`, for the EMG and torque quantities): per-subject means of each
+condition, the change of the mean over subjects (each subject weighs the same), the paired test
+of the per-subject means (:func:`nmbc.analysis.stats.compare_samples` with ``paired=True``)
+and a mixed model over all strides with the subject as the group
+(:func:`nmbc.analysis.stats.mixed_model_test`, ``value ~ assisted``, random intercept and, with
+at least 3 subjects, random slope per subject), which marks significance at the same
+Bonferroni threshold. A mixed model that does not converge is flagged, with no p value.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -36,15 +48,25 @@ import numpy as np
 from nmbc.analysis.metrics import CycleData, GaitOptions, cycle_data
 from nmbc.analysis.recording import Recording
 from nmbc.analysis.stats import (
+    MIXED,
     TestOutcome,
     bonferroni_threshold,
     compare_samples,
     mixed_model_test,
     percent_change,
 )
-from nmbc.errors import ConfigError, DataError
+from nmbc.errors import ConfigError, DataError, MissingExtraError
 
-__all__ = ["ALL", "Analysis", "AnalysisOptions", "Column", "Comparison", "analyze"]
+__all__ = [
+    "ALL",
+    "Analysis",
+    "AnalysisOptions",
+    "BetweenSubjects",
+    "Column",
+    "Comparison",
+    "analyze",
+    "between_subjects",
+]
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +148,63 @@ class Comparison:
     significant: bool
 
 
+#: Quantities given the between-subject view (with the EMG channels: what the report tests).
+BETWEEN_QUANTITIES = ("torque_biological", "torque_total")
+#: Fewest subjects for the between-subject mixed model.
+MIN_MIXED_SUBJECTS = 3
+
+
+@dataclass(frozen=True)
+class BetweenSubjects:
+    """Assisted vs non-assisted across subjects, for one quantity and column.
+
+    Attributes
+    ----------
+    quantity, column
+        What is compared.
+    subjects
+        Subjects with strides of both conditions in the column.
+    mean_assisted, mean_non_assisted
+        Per-subject means of the strides (outliers removed), in ``subjects`` order.
+    n_strides
+        Strides used, all subjects.
+    change_percent
+        ``100·(m_a − m_n)/|m_n|`` with ``m`` the mean over subjects of the per-subject means
+        (each subject weighs the same).
+    paired
+        The paired chain on the per-subject means (its ``effect``: the mean per-subject
+        difference with its t interval, and d_z).
+    mixed
+        Mixed model over the strides with the subject as the group (its ``effect``: β1 with its
+        Wald interval; not fitted, ``p_value`` nan, with fewer than
+        :data:`MIN_MIXED_SUBJECTS` subjects), or ``None`` without the ``stats`` extra.
+    threshold
+        Bonferroni-corrected level.
+    significant
+        The mixed model converged and its ``p < threshold``.
+    """
+
+    quantity: str
+    column: str
+    subjects: tuple[str, ...]
+    mean_assisted: tuple[float, ...]
+    mean_non_assisted: tuple[float, ...]
+    n_strides: int
+    change_percent: float
+    paired: TestOutcome
+    mixed: TestOutcome | None
+    threshold: float
+    significant: bool
+
+    @property
+    def subject_changes(self) -> tuple[float, ...]:
+        """Each subject's change in % (its own means)."""
+        return tuple(
+            percent_change(np.array([a]), np.array([b]))
+            for a, b in zip(self.mean_assisted, self.mean_non_assisted, strict=True)
+        )
+
+
 @dataclass
 class Analysis:
     """Everything the report shows.
@@ -149,6 +228,9 @@ class Analysis:
         Keyed by ``(subject, quantity, column label)``.
     family_size, threshold
         Bonferroni family size and corrected level.
+    between
+        With several subjects, the between-subject view keyed by ``(quantity, column label)``
+        (empty for one subject).
     """
 
     options: AnalysisOptions
@@ -160,6 +242,7 @@ class Analysis:
     comparisons: dict[tuple[str, str, str], Comparison]
     family_size: int
     threshold: float
+    between: dict[tuple[str, str], BetweenSubjects] = field(default_factory=dict)
 
     def get(self, subject: str, quantity: str, column: str) -> Comparison | None:
         """The comparison, or ``None`` if it was not made."""
@@ -269,6 +352,67 @@ def _compare(
     )
 
 
+def between_subjects(
+    cds: Sequence[CycleData], quantity: str, col: Column, threshold: float
+) -> BetweenSubjects | None:
+    """The between-subject view of one quantity and column (see the module docstring), or
+    ``None`` when fewer than two subjects have strides of both conditions in it."""
+    subjects: list[str] = []
+    for cd in cds:
+        if cd.subject not in subjects:
+            subjects.append(cd.subject)
+    used, ma, mn = [], [], []
+    vals, flags, groups = [], [], []
+    for s in subjects:
+        a, _, _ = _sample([c for c in cds if c.subject == s and c.exo_condition == "assisted"],
+                          quantity, col)  # fmt: skip
+        b, _, _ = _sample(
+            [c for c in cds if c.subject == s and c.exo_condition == "non-assisted"], quantity, col
+        )
+        if a.size == 0 or b.size == 0:
+            continue
+        used.append(s)
+        ma.append(float(a.mean()))
+        mn.append(float(b.mean()))
+        vals += [a, b]
+        flags += [np.ones(a.size, bool), np.zeros(b.size, bool)]
+        groups += [np.full(a.size + b.size, s, dtype=object)]
+    if len(used) < 2:
+        return None
+    paired = compare_samples(np.array(ma), np.array(mn), paired=True)
+    mixed: TestOutcome | None
+    if len(used) < MIN_MIXED_SUBJECTS:
+        # Two groups cannot estimate a between-subject variance: such fits end on the boundary
+        # (the strides pooled as if independent) or with an indefinite Hessian.
+        mixed = TestOutcome(
+            MIXED, math.nan, math.nan,
+            note=f"{len(used)} subjects: a mixed model with the subject as the group needs at "
+            f"least {MIN_MIXED_SUBJECTS}",
+        )  # fmt: skip
+    else:
+        try:
+            mixed = mixed_model_test(
+                np.concatenate(vals), np.concatenate(flags), np.concatenate(groups),
+                group_name="subject",
+            )  # fmt: skip
+        except MissingExtraError:
+            mixed = None
+    p = mixed.p_value if mixed is not None and mixed.converged else float("nan")
+    return BetweenSubjects(
+        quantity=quantity,
+        column=col.label,
+        subjects=tuple(used),
+        mean_assisted=tuple(ma),
+        mean_non_assisted=tuple(mn),
+        n_strides=int(sum(v.size for v in vals)),
+        change_percent=percent_change(np.array(ma), np.array(mn)),
+        paired=paired,
+        mixed=mixed,
+        threshold=threshold,
+        significant=bool(np.isfinite(p) and p < threshold),
+    )
+
+
 def analyze(recordings: Sequence[Recording], options: AnalysisOptions | None = None) -> Analysis:
     """Run the chain on recordings of one or more subjects (see the module docstring).
 
@@ -338,6 +482,15 @@ def analyze(recordings: Sequence[Recording], options: AnalysisOptions | None = N
                 c = _compare(subject, q, col, a, b, opt, threshold, pooled)
                 if c is not None:
                     comparisons[(subject, q, col.label)] = c
+    between: dict[tuple[str, str], BetweenSubjects] = {}
+    if len(subjects) > 1:
+        for q in quantities:
+            if not (q in BETWEEN_QUANTITIES or q.startswith("emg:")):
+                continue
+            for col in columns:
+                bs = between_subjects(cds, q, col, threshold)
+                if bs is not None:
+                    between[(q, col.label)] = bs
     return Analysis(
         options=opt,
         cycles=cds,
@@ -348,4 +501,5 @@ def analyze(recordings: Sequence[Recording], options: AnalysisOptions | None = N
         comparisons=comparisons,
         family_size=family,
         threshold=threshold,
+        between=between,
     )

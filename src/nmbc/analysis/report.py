@@ -13,10 +13,12 @@ from pathlib import Path
 from nmbc import __version__
 from nmbc.analysis import figures as fg
 from nmbc.analysis.pipeline import ALL, Analysis
+from nmbc.analysis.stats import EffectSize
 from nmbc.analysis.tables import (
     quantity_label,
     quantity_unit,
     table1,
+    write_between_csv,
     write_comparisons_csv,
     write_cycles_csv,
     write_table1_csv,
@@ -55,12 +57,6 @@ def _e(x: object) -> str:
     return html.escape(str(x), quote=True)
 
 
-def _p(v: float) -> str:
-    if not math.isfinite(v):
-        return "–"
-    return f"{v:.2g}" if v >= 1e-4 else f"{v:.1e}"
-
-
 def _table1_html(analysis: Analysis) -> str:
     rows = table1(analysis, include_all=True)
     out = ["<table>", "<tr><th class='l'>Subject (support ratio)</th><th class='l'>Row</th>"]
@@ -91,7 +87,7 @@ def _table1_html(analysis: Analysis) -> str:
                 c = cell.comparison
                 if c is not None and c.outcome is not None:
                     tip = (
-                        f"{c.outcome.test}; p = {_p(c.outcome.p_value)}; "
+                        f"{c.outcome.test}; p = {c.outcome.p_text}; "
                         f"n = {c.n_assisted} assisted / {c.n_non_assisted} non-assisted strides"
                     )
                 out.append(f"<td class='{cls}' title='{_e(tip)}'>{_e(cell.text)}</td>")
@@ -104,7 +100,8 @@ def _tests_html(analysis: Analysis) -> str:
     out = [
         "<table><tr><th class='l'>Subject</th><th class='l'>Quantity</th><th class='l'>Column</th>"
         "<th>n assisted</th><th>n non-assisted</th><th>outliers removed</th><th>mean assisted</th>"
-        "<th>mean non-assisted</th><th>change %</th><th class='l'>test</th><th>p</th>"
+        "<th>mean non-assisted</th><th>change %</th><th>difference [95 % CI]</th>"
+        "<th>Hedges g [95 % CI]</th><th class='l'>test</th><th>p</th>"
         "<th>significant</th><th class='l'>note</th></tr>"
     ]
     for c in analysis.comparisons.values():
@@ -118,9 +115,53 @@ def _tests_html(analysis: Analysis) -> str:
             f"</td><td class='l'>{_e(c.column)}</td><td>{c.n_assisted}</td>"
             f"<td>{c.n_non_assisted}</td><td>{c.outliers_assisted + c.outliers_non_assisted}</td>"
             f"<td>{c.mean_assisted:.4g}</td><td>{c.mean_non_assisted:.4g}</td>"
-            f"<td>{c.change_percent:+.1f}</td><td class='l'>{_e(o.test if o else '–')}</td>"
-            f"<td>{_p(o.p_value) if o else '–'}</td><td>{'yes' if c.significant else 'no'}</td>"
+            f"<td>{c.change_percent:+.1f}</td><td>{_diff(o.effect if o else None)}</td>"
+            f"<td>{_std(o.effect if o else None)}</td><td class='l'>{_e(o.test if o else '–')}</td>"
+            f"<td>{_e(o.p_text) if o else '–'}</td><td>{'yes' if c.significant else 'no'}</td>"
             f"<td class='l'>{_e(o.note if o else 'no strides in one condition')}</td></tr>"
+        )
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _ci(v: float, lo: float, hi: float) -> str:
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:.3g} [{lo:.3g}, {hi:.3g}]"
+
+
+def _diff(e: EffectSize | None) -> str:
+    return "–" if e is None else _e(_ci(e.difference, *e.difference_ci))
+
+
+def _std(e: EffectSize | None) -> str:
+    return "–" if e is None else _e(_ci(e.standardized, *e.standardized_ci))
+
+
+def _between_html(analysis: Analysis) -> str:
+    out = [
+        "<table><tr><th class='l'>Quantity</th><th class='l'>Column</th><th>subjects</th>"
+        "<th class='l'>change per subject %</th><th>change of subject means %</th>"
+        "<th>mean difference of subjects [95 % CI]</th><th>d_z [95 % CI]</th>"
+        "<th class='l'>paired test</th><th>p</th>"
+        "<th>mixed model β (assisted) [95 % CI]</th><th>mixed model p</th><th>significant</th>"
+        "<th class='l'>note</th></tr>"
+    ]
+    for b in analysis.between.values():
+        pt, mx = b.paired, b.mixed
+        changes = ", ".join(
+            f"{s} {c:+.1f}" for s, c in zip(b.subjects, b.subject_changes, strict=True)
+        )
+        note = "; ".join(x for x in (pt.note, mx.note if mx else "needs the stats extra") if x)
+        out.append(
+            f"<tr><td class='l'>{_e(quantity_label(b.quantity))}</td>"
+            f"<td class='l'>{_e(b.column)}</td><td>{len(b.subjects)}</td>"
+            f"<td class='l'>{_e(changes)}</td><td>{b.change_percent:+.1f}</td>"
+            f"<td>{_diff(pt.effect)}</td><td>{_std(pt.effect)}</td>"
+            f"<td class='l'>{_e(pt.test)}</td><td>{_e(pt.p_text)}</td>"
+            f"<td>{_diff(mx.effect if mx else None)}</td>"
+            f"<td>{_e(mx.p_text) if mx else '–'}</td><td>{'yes' if b.significant else 'no'}</td>"
+            f"<td class='l'>{_e(note)}</td></tr>"
         )
     out.append("</table>")
     return "\n".join(out)
@@ -181,6 +222,8 @@ def write_report(
         write_comparisons_csv(analysis, out / "comparisons.csv"),
         write_cycles_csv(analysis, out / "strides.csv"),
     ]
+    if analysis.between:
+        files.csv.append(write_between_csv(analysis, out / "between_subjects.csv"))
     figs: list[tuple[str, Path, str]] = []
 
     def add(key: str, fig: object, caption: str) -> None:
@@ -192,7 +235,8 @@ def write_report(
         "fig2_hill_curves",
         fg.fig2_hill_curves(),
         "Normalised active and passive force–length (A) and force–velocity (B) relationships "
-        "(points: the paper's appendix; line: natural cubic spline through them), tendon "
+        "(points: the paper's appendix; line: the shape-preserving piecewise cubic Hermite "
+        "interpolant (PCHIP) through them, the curve the model evaluates), tendon "
         "force–strain (C) and the Hill-type muscle–tendon unit (D).",
     )
     add(
@@ -247,7 +291,8 @@ def write_report(
         f"exoskeleton torque, in N·m. <b>*</b> marks p &lt; {analysis.threshold:.4g} "
         f"(Bonferroni: {analysis.options.alpha:g} / {analysis.family_size} tests, the conditions "
         "and the transitions). Hover over a cell for the test used and its p value. The pooled "
-        "block treats every stride of every subject as one sample.</p>",
+        "block treats every stride of every subject as one sample; strides are not independent "
+        "(with several subjects, the section Between subjects gives the view across them).</p>",
         _table1_html(analysis),
         "<p class='note'>CSV: <a href='table1.csv'>table1.csv</a> (this table), "
         "<a href='comparisons.csv'>comparisons.csv</a> (every comparison with means, SDs, test, "
@@ -261,6 +306,7 @@ def write_report(
             f"<figcaption>{_e(caption)}</figcaption></figure>"
         )
     body += [
+        *_between_section(analysis),
         "<h2>Strides found</h2>",
         "<p>Gait cycles come from the knee angle of each leg (heel strike = the knee's "
         "terminal-swing extension after the swing flexion peak); right and left cycles are paired "
@@ -275,7 +321,17 @@ def write_report(
         "which is for paired samples). Transitions: linear mixed model "
         "<code>value ~ assisted</code> with a random intercept (and, with at least 3 transitions "
         "seen in both conditions, a random slope of the exoskeleton condition) per transition; "
-        "p is the Wald test of the fixed effect of assistance. All tests two-sided.</p>",
+        "p is the Wald test of the fixed effect of assistance. All tests two-sided. A mixed "
+        "model that did not converge (or whose Hessian is not positive definite) is reported "
+        "as such, with no p value.</p>"
+        "<p><b>Strides are not independent.</b> Successive strides of a session are correlated "
+        "and all strides of a subject share that subject, so these stride-level p values and "
+        "intervals answer whether <i>this subject's</i> strides changed, and are optimistic "
+        "for the correlation; with several subjects the between-subject view above is the "
+        "inference across people. Effect sizes: the difference of the means "
+        "(assisted − non-assisted, the quantity's unit) with Welch's 95 % interval "
+        "(transitions: the mixed model's fixed effect and its Wald interval), and Hedges' g with "
+        "its large-sample interval (Hedges &amp; Olkin 1985).</p>",
         _tests_html(analysis),
         "<h2>Definitions</h2>",
         _definitions_html(analysis),
@@ -288,6 +344,27 @@ def write_report(
     )
     files.html.write_text(doc, encoding="utf-8")
     return files
+
+
+def _between_section(analysis: Analysis) -> list[str]:
+    if not analysis.between:
+        return []
+    return [
+        "<h2 id='between'>Between subjects</h2>",
+        "<p>The paper's view across subjects: each subject's mean per-stride value in each "
+        "condition (outliers removed), the change of the mean over subjects (each subject "
+        "weighs the same, unlike the pooled strides of Table 1), the paired test of the "
+        "per-subject means (Shapiro–Wilk on the differences, then the paired t-test or the "
+        "Wilcoxon signed-rank test; needs 3 subjects) with the mean difference, its t interval "
+        "and d_z, and a linear mixed model over all strides with the subject as the group "
+        "(<code>value ~ assisted</code>, REML; random intercept per subject and, with at least "
+        "3 subjects seen in both conditions, a random slope of assistance; needs 3 subjects), "
+        "whose fixed effect β, its Wald interval and p are given. Significance (mixed model) "
+        f"at {analysis.threshold:.4g}. A mixed model that did not converge is reported as "
+        "such, with no p value. CSV: <a href='between_subjects.csv'>between_subjects.csv</a>."
+        "</p>",
+        _between_html(analysis),
+    ]
 
 
 def _safe(s: str) -> str:

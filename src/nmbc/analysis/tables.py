@@ -18,12 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from nmbc.analysis.pipeline import ALL, Analysis, Comparison
+from nmbc.analysis.stats import EffectSize
 
 __all__ = [
     "Table1Cell",
     "Table1Row",
     "quantity_label",
     "table1",
+    "write_between_csv",
     "write_comparisons_csv",
     "write_cycles_csv",
     "write_table1_csv",
@@ -188,6 +190,8 @@ def write_comparisons_csv(analysis: Analysis, path: str | PathLike[str]) -> Path
         "shapiro_p_assisted",
         "shapiro_p_non_assisted",
         "levene_p",
+        *_EFFECT_FIELDS,
+        "mixed_model_converged",
         "note",
     ]
     with p.open("w", newline="", encoding="utf-8") as fh:
@@ -196,6 +200,8 @@ def write_comparisons_csv(analysis: Analysis, path: str | PathLike[str]) -> Path
         for c in analysis.comparisons.values():
             o = c.outcome
             sh = o.shapiro_p if o else ()
+            eff = _effect_cells(o.effect if o else None)
+            conv = "" if o is None or o.converged is None else int(o.converged)
             w.writerow(
                 [
                     c.subject,
@@ -219,6 +225,8 @@ def write_comparisons_csv(analysis: Analysis, path: str | PathLike[str]) -> Path
                     _num(sh[0], 4) if len(sh) > 0 else "",
                     _num(sh[1], 4) if len(sh) > 1 else "",
                     _num(o.levene_p, 4) if o else "",
+                    *eff,
+                    conv,
                     o.note
                     if o
                     else (
@@ -228,6 +236,69 @@ def write_comparisons_csv(analysis: Analysis, path: str | PathLike[str]) -> Path
                     ),
                 ]
             )
+    return p
+
+
+_EFFECT_FIELDS = (
+    "difference",
+    "difference_ci_low",
+    "difference_ci_high",
+    "standardized",
+    "standardized_kind",
+    "standardized_ci_low",
+    "standardized_ci_high",
+)
+
+
+def _effect_cells(e: EffectSize | None) -> list[str]:
+    if e is None:
+        return [""] * len(_EFFECT_FIELDS)
+    return [
+        _num(e.difference),
+        _num(e.difference_ci[0]),
+        _num(e.difference_ci[1]),
+        _num(e.standardized, 4),
+        e.standardized_kind,
+        _num(e.standardized_ci[0], 4),
+        _num(e.standardized_ci[1], 4),
+    ]
+
+
+def write_between_csv(analysis: Analysis, path: str | PathLike[str]) -> Path:
+    """The between-subject view (several subjects): per-subject means, the paired test of
+    them and the mixed model with the subject as the group, one row per quantity and column."""
+    p = Path(path)
+    fields = [
+        "quantity", "unit", "column", "n_subjects", "subjects", "n_strides",
+        "mean_assisted_per_subject", "mean_non_assisted_per_subject", "change_percent_per_subject",
+        "change_percent", "paired_test", "paired_statistic", "paired_p",
+        *(f"paired_{f}" for f in _EFFECT_FIELDS),
+        "mixed_converged", "mixed_statistic", "mixed_p",
+        *(f"mixed_{f}" for f in _EFFECT_FIELDS[:3]),
+        "p_threshold", "significant", "note",
+    ]  # fmt: skip
+    with p.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(fields)
+        for b in analysis.between.values():
+            pt, mx = b.paired, b.mixed
+            conv = "" if mx is None or mx.converged is None else int(mx.converged)
+            notes = "; ".join(x for x in (pt.note, mx.note if mx else "no stats extra") if x)
+            w.writerow(
+                [
+                    b.quantity, quantity_unit(b.quantity), b.column, len(b.subjects),
+                    " ".join(b.subjects), b.n_strides,
+                    " ".join(_num(v) for v in b.mean_assisted),
+                    " ".join(_num(v) for v in b.mean_non_assisted),
+                    " ".join(_num(v, 4) for v in b.subject_changes),
+                    _num(b.change_percent, 4), pt.test, _num(pt.statistic), _num(pt.p_value, 4),
+                    *_effect_cells(pt.effect),
+                    conv, _num(mx.statistic) if mx else "",
+                    _num(mx.p_value, 4) if mx and mx.converged else "",
+                    *_effect_cells(mx.effect if mx else None)[:3],
+                    _num(b.threshold, 4), int(b.significant), notes,
+                ]
+            )  # fmt: skip
     return p
 
 
