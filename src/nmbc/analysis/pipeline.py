@@ -30,10 +30,11 @@ several subjects the analysis also gives the paper's between-subject view
 (:class:`BetweenSubjects`, for the EMG and torque quantities): per-subject means of each
 condition, the change of the mean over subjects (each subject weighs the same), the paired test
 of the per-subject means (:func:`nmbc.analysis.stats.compare_samples` with ``paired=True``)
-and a mixed model over all strides with the subject as the group
-(:func:`nmbc.analysis.stats.mixed_model_test`, ``value ~ assisted``, random intercept and, with
-at least 3 subjects, random slope per subject), which marks significance at the same
-Bonferroni threshold. A mixed model that does not converge is flagged, with no p value.
+(which marks significance at the same Bonferroni threshold) and, from 3 subjects, a mixed
+model over all strides with the subject as the group
+(:func:`nmbc.analysis.stats.mixed_model_test`, ``value ~ assisted``, random intercept and
+random slope per subject, no intercept-only fallback). A mixed model that does not converge is
+flagged, with no p value.
 """
 
 from __future__ import annotations
@@ -181,7 +182,8 @@ class BetweenSubjects:
     threshold
         Bonferroni-corrected level.
     significant
-        The mixed model converged and its ``p < threshold``.
+        The paired test of the per-subject means gives ``p < threshold`` (the inference across
+        subjects; the mixed model is reported beside it).
     """
 
     quantity: str
@@ -391,13 +393,15 @@ def between_subjects(
         )  # fmt: skip
     else:
         try:
+            # The random slope is the point: subjects respond differently, and the question
+            # is the mean response across them. No intercept-only fallback (see stats).
             mixed = mixed_model_test(
                 np.concatenate(vals), np.concatenate(flags), np.concatenate(groups),
-                group_name="subject",
+                random_slope=True, group_name="subject", intercept_fallback=False,
             )  # fmt: skip
         except MissingExtraError:
             mixed = None
-    p = mixed.p_value if mixed is not None and mixed.converged else float("nan")
+    p = paired.p_value
     return BetweenSubjects(
         quantity=quantity,
         column=col.label,

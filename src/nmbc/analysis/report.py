@@ -144,7 +144,8 @@ def _between_html(analysis: Analysis) -> str:
         "<th class='l'>change per subject %</th><th>change of subject means %</th>"
         "<th>mean difference of subjects [95 % CI]</th><th>d_z [95 % CI]</th>"
         "<th class='l'>paired test</th><th>p</th>"
-        "<th>mixed model β (assisted) [95 % CI]</th><th>mixed model p</th><th>significant</th>"
+        "<th>mixed model β (assisted) [95 % CI]</th><th>mixed model p</th>"
+        "<th>significant (paired)</th>"
         "<th class='l'>note</th></tr>"
     ]
     for b in analysis.between.values():
@@ -357,10 +358,11 @@ def _between_section(analysis: Analysis) -> list[str]:
         "per-subject means (Shapiro–Wilk on the differences, then the paired t-test or the "
         "Wilcoxon signed-rank test; needs 3 subjects) with the mean difference, its t interval "
         "and d_z, and a linear mixed model over all strides with the subject as the group "
-        "(<code>value ~ assisted</code>, REML; random intercept per subject and, with at least "
-        "3 subjects seen in both conditions, a random slope of assistance; needs 3 subjects), "
-        "whose fixed effect β, its Wald interval and p are given. Significance (mixed model) "
-        f"at {analysis.threshold:.4g}. A mixed model that did not converge is reported as "
+        "(<code>value ~ assisted</code>, REML; a random intercept and a random slope of "
+        "assistance per subject, since subjects respond differently; needs 3 subjects), whose "
+        "fixed effect β, its Wald interval and p are given. Significance (paired test of the "
+        f"subject means) at {analysis.threshold:.4g}. A mixed model that did not converge (or "
+        "whose Hessian is not positive definite, common with few subjects) is reported as "
         "such, with no p value. CSV: <a href='between_subjects.csv'>between_subjects.csv</a>."
         "</p>",
         _between_html(analysis),

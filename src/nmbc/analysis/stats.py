@@ -306,6 +306,7 @@ def mixed_model_test(
     random_slope: bool | None = None,
     group_name: str = "transition",
     level: float = 0.95,
+    intercept_fallback: bool = True,
 ) -> TestOutcome:
     """Assisted vs non-assisted with a linear mixed model (statsmodels), strides grouped.
 
@@ -342,6 +343,11 @@ def mixed_model_test(
         What a group is, for the notes.
     level
         Confidence level of the fixed effect's interval.
+    intercept_fallback
+        Fall back to a random intercept when the random slope fails. ``False`` when the
+        effect is known to differ between groups and the question is its mean across them
+        (subjects): an intercept-only model then treats every stride of a group as an
+        independent witness of one common effect and gives far too small p values.
     """
     require("statsmodels", "stats", "The mixed model of the transitions")
     import pandas as pd
@@ -373,7 +379,8 @@ def mixed_model_test(
     notes = []
     if not random_slope:
         notes.append(f"{both} {group_name}(s) in both conditions: random intercept only")
-    for re_formula in ("~assisted", "~1") if random_slope else ("~1",):
+    formulas = ("~assisted", "~1") if intercept_fallback else ("~assisted",)
+    for re_formula in formulas if random_slope else ("~1",):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
