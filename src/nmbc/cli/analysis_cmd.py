@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from contextlib import nullcontext
+from dataclasses import asdict
 from pathlib import Path
 
 import typer
@@ -83,9 +84,38 @@ def register(app: typer.Typer) -> None:
                             "change_percent": c.change_percent,
                             "test": c.outcome.test if c.outcome else None,
                             "p_value": c.outcome.p_value if c.outcome else None,
+                            "converged": c.outcome.converged if c.outcome else None,
+                            "effect": asdict(c.outcome.effect)
+                            if c.outcome and c.outcome.effect
+                            else None,
                             "significant": c.significant,
                         }
                         for c in result.comparisons.values()
+                    ],
+                    "between_subjects": [
+                        {
+                            "quantity": b.quantity,
+                            "column": b.column,
+                            "subjects": list(b.subjects),
+                            "subject_changes_percent": list(b.subject_changes),
+                            "change_percent": b.change_percent,
+                            "paired": {
+                                "test": b.paired.test,
+                                "p_value": b.paired.p_value,
+                                "effect": asdict(b.paired.effect) if b.paired.effect else None,
+                                "note": b.paired.note,
+                            },
+                            "mixed": None
+                            if b.mixed is None
+                            else {
+                                "converged": b.mixed.converged,
+                                "p_value": b.mixed.p_value,
+                                "effect": asdict(b.mixed.effect) if b.mixed.effect else None,
+                                "note": b.mixed.note,
+                            },
+                            "significant": b.significant,
+                        }
+                        for b in result.between.values()
                     ],
                 }
             )
