@@ -110,3 +110,26 @@ def test_calibrate_and_evaluate_on_the_lab_files(capsys, lab) -> None:
 def test_a_window_past_the_lab_trial_is_an_error(capsys, lab) -> None:
     code, _, err = run(capsys, "evaluate", str(lab["subject"]), f"{lab['trial']}@5:50")
     assert code == 2 and "past the data" in err and "S01_walk" in err and "12.000 s" in err
+
+
+def test_a_trial_at_another_frame_rate_gives_the_same_torques(capsys, lab) -> None:
+    # The trial TOML's rate puts every stream on a uniform 200 Hz grid (angles interpolated
+    # too); the model then steps at 5 ms. Same torques at the common instants, up to the
+    # interpolation of the angles and the tendon's velocity over a shorter step.
+    toml = lab["folder"] / "S01" / "S01_walk_200hz.toml"
+    toml.write_text(lab["trial"].read_text(encoding="utf-8").replace(
+        'name = "S01_walk"', 'name = "S01_walk_200hz"\nrate = 200'), encoding="utf-8")  # fmt: skip
+    out = lab["folder"] / "est_200"
+    code, _, err = run(capsys, "estimate", str(lab["subject"]), str(toml), "-o", str(out))
+    assert code == 0, err
+    fast = read_table(out / "torques.sto")
+    assert fast.rate == pytest.approx(200.0)
+    ref = lab["folder"] / "est_lab" / "torques.sto"
+    if not ref.exists():
+        code, _, err = run(capsys, "estimate", str(lab["subject"]), str(lab["trial"]), "-o",
+                           str(ref.parent))  # fmt: skip
+        assert code == 0, err
+    slow = read_table(ref)
+    tau = np.interp(slow.time, fast.time, fast.column("ankle_angle_r"))
+    err_max = np.max(np.abs(tau - slow.column("ankle_angle_r")))
+    assert err_max < 0.03 * np.ptp(slow.column("ankle_angle_r"))
