@@ -399,7 +399,8 @@ def _check_envelopes(table: Table) -> None:
     except DataError as exc:
         raise DataError(
             f"the trial's EMG must be envelopes: {exc}; make envelopes with "
-            f"`nmbc emg process {table.path} -o envelopes.sto`"
+            f"`nmbc emg process {table.path} -o envelopes.sto` (add --envelopes if they are "
+            "envelopes already: the output says so in its header)"
         ) from None
     if kind == "raw":
         raise DataError(
