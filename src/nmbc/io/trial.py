@@ -539,7 +539,7 @@ def load_trial(
     if source is not None:
         spec = source if isinstance(source, TrialSpec) else parse_trial_spec(source)
         if not spec.path.exists():
-            raise DataError("trial folder or trial file not found", spec.path)
+            raise DataError("trial folder not found (nor a trial TOML of that name)", spec.path)
         if spec.path.is_file() and spec.path.suffix.lower() == ".toml":
             tf = read_trial_file(spec.path)
             if tf.window is not None:
