@@ -38,6 +38,7 @@ def _summary(subject) -> dict:
         "muscles": list(subject.muscle_names),
         "dofs": {k: list(v) for k, v in subject.data.dofs.items()},
         "channels": {k: list(v) for k, v in subject.data.channels.items()},
+        "excitation_sources": subject.excitation_sources(),
         "strength_groups": {k: list(v) for k, v in subject.strength_groups().items()},
         "model": subject.data.model.model_dump(exclude_none=True),
     }
@@ -158,11 +159,29 @@ def register(app: typer.Typer) -> None:
         subject_file: Path = typer.Argument(..., help="Subject file (.toml)."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
-        """Validate a subject file and summarise it."""
-        from nmbc.model.subject import load_subject
+        """Validate a subject file and its geometry file, and summarise them."""
+        from nmbc.model.subject import check_geometry, load_subject
 
         subject = load_subject(subject_file)
+        geo = check_geometry(subject)
         if as_json:
-            print_json({"valid": True, **_summary(subject)})
+            print_json({"valid": True, **_summary(subject), "geometry_file": geo})
         else:
             _print_summary(subject)
+            own = {
+                m: t
+                for m, t in subject.excitation_sources().items()
+                if not t.startswith(("channel", "mean"))
+            }
+            if own:
+                console.print(
+                    "without EMG of their own: " + "; ".join(f"{m}: {t}" for m, t in own.items()),
+                    highlight=False,
+                    soft_wrap=True,
+                )
+            console.print(
+                f"geometry {geo['path']}: {len(geo['muscles'])} muscles, coordinates "
+                f"{', '.join(geo['coordinates'])}; every muscle and DOF of the subject is in it",
+                highlight=False,
+                soft_wrap=True,
+            )
