@@ -94,6 +94,17 @@ class MuscleFile(_Strict):
         default=None, description="largest |spline − OpenSim| over the fitting samples"
     )
     fit_rms_error_m: float | None = None
+    validation_max_length_error_m: float | None = Field(
+        default=None, description="largest |spline − OpenSim| length error on held-out poses"
+    )
+    validation_max_moment_arm_error_m: float | None = Field(
+        default=None,
+        description="largest |spline − (−dL/dq by OpenSim lengths)| on held-out poses",
+    )
+    validation_worst_coordinate: str | None = None
+    tolerance_met: bool | None = Field(
+        default=None, description="the held-out errors are within the fit's tolerance"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> MuscleFile:

@@ -24,7 +24,7 @@ from nmbc.geometry.file import (
 )
 from nmbc.geometry.spline import MuscleSpline, SplineAxis
 
-__all__ = ["CoordinateRange", "Geometry", "GeometryOutput", "PackedGeometry"]
+__all__ = ["CoordinateRange", "Geometry", "GeometryOutput", "MuscleValidation", "PackedGeometry"]
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +85,21 @@ class GeometryOutput:
         return self.lengths[:, self.muscle_names.index(muscle)]
 
 
+@dataclass(frozen=True)
+class MuscleValidation:
+    """A fitted muscle's errors against OpenSim on held-out poses (m).
+
+    ``max_moment_arm_error`` is against the geometric moment arm −dL/dq (central differences of
+    OpenSim's lengths), the quantity the spline represents; ``worst_coordinate`` is where it
+    is largest; ``tolerance_met`` says whether the fit reached its tolerance.
+    """
+
+    max_length_error: float
+    max_moment_arm_error: float
+    worst_coordinate: str
+    tolerance_met: bool
+
+
 def _pydantic_message(exc: ValidationError) -> str:
     parts = []
     for e in exc.errors()[:5]:
@@ -114,6 +129,10 @@ class Geometry:
         The other free coordinates of the model and the values they were held at (rad or m).
     provenance, fit_info
         How the file was made (tool, versions, command) and fit settings and residuals.
+    fit_errors
+        Per muscle (max, rms) residual over the fitting samples, m.
+    validation
+        Per muscle errors on held-out poses (:class:`MuscleValidation`), when fitted by nmbc.
     """
 
     splines: tuple[MuscleSpline, ...]
@@ -124,6 +143,7 @@ class Geometry:
     provenance: dict[str, str] = field(default_factory=dict)
     fit_info: dict[str, Any] = field(default_factory=dict)
     fit_errors: dict[str, tuple[float, float]] = field(default_factory=dict)
+    validation: dict[str, MuscleValidation] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         names = self.coordinate_names
@@ -184,6 +204,7 @@ class Geometry:
             dict(self.provenance),
             dict(self.fit_info),
             {m: self.fit_errors[m] for m in muscles if m in self.fit_errors},
+            {m: self.validation[m] for m in muscles if m in self.validation},
         )
 
     # -- kernels ----------------------------------------------------------------------------
@@ -315,6 +336,7 @@ class Geometry:
         muscles = []
         for s in self.splines:
             err = self.fit_errors.get(s.name)
+            val = self.validation.get(s.name)
             muscles.append(
                 MuscleFile(
                     name=s.name,
@@ -331,6 +353,12 @@ class Geometry:
                     coefficients=[float(v) for v in s.coefficients.ravel()],
                     fit_max_error_m=None if err is None else float(err[0]),
                     fit_rms_error_m=None if err is None else float(err[1]),
+                    validation_max_length_error_m=None if val is None else val.max_length_error,
+                    validation_max_moment_arm_error_m=None
+                    if val is None
+                    else val.max_moment_arm_error,
+                    validation_worst_coordinate=None if val is None else val.worst_coordinate,
+                    tolerance_met=None if val is None else val.tolerance_met,
                 )
             )
         return GeometryFile(
@@ -364,6 +392,7 @@ class Geometry:
         """Build from a validated file model."""
         splines = []
         errors = {}
+        validation = {}
         for m in doc.muscles:
             axes = tuple(
                 SplineAxis(
@@ -377,6 +406,15 @@ class Geometry:
             splines.append(MuscleSpline(m.name, axes, coef))
             if m.fit_max_error_m is not None:
                 errors[m.name] = (m.fit_max_error_m, m.fit_rms_error_m or float("nan"))
+            if m.validation_max_length_error_m is not None:
+                validation[m.name] = MuscleValidation(
+                    m.validation_max_length_error_m,
+                    m.validation_max_moment_arm_error_m
+                    if m.validation_max_moment_arm_error_m is not None
+                    else float("nan"),
+                    m.validation_worst_coordinate or "",
+                    bool(m.tolerance_met),
+                )
         coords = tuple(
             CoordinateRange(c.name, c.range[0], c.range[1], c.motion_type, c.nodes)
             for c in doc.coordinates
@@ -390,6 +428,7 @@ class Geometry:
             dict(doc.provenance),
             dict(doc.fit),
             errors,
+            validation,
         )
 
     @classmethod

@@ -6,7 +6,9 @@ nmbc runs without it.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -16,11 +18,15 @@ import numpy as np
 
 from nmbc.errors import DataError, require
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "CoordinateInfo",
     "ModelInfo",
     "MuscleInfo",
     "PoseSetter",
+    "ProgressFn",
+    "clamped_in_file",
     "conditional_path_points",
     "crossed_coordinates",
     "describe_model",
@@ -38,13 +44,35 @@ def _opensim() -> Any:
     return osim
 
 
-def load_model(path: str | PathLike[str]) -> tuple[Any, Any]:
+#: ``(stage, done, total)``: progress of a long step, for a progress bar.
+ProgressFn = Callable[[str, int, int], None]
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    pass
+
+
+def load_model(path: str | PathLike[str], *, unclamp: bool = False) -> tuple[Any, Any]:
     """Load an ``.osim`` model and initialise its system.
+
+    Parameters
+    ----------
+    path
+        The ``.osim`` file.
+    unclamp
+        Turn every coordinate's ``clamped`` flag off in this in-memory copy (the file is not
+        touched) before the system is built. For reading the geometry at poses inside the
+        ranges this is what you want: OpenSim's assembler treats clamped ranges as barriers, so
+        with them a value at a range limit is moved ~1e-5 rad inward (``ankle_angle_r``
+        −0.872665 → −0.872655 in a Rajagopal model), a coordinate held at its limit (a
+        Rajagopal knee at 0) drifts by ~1e-5 rad at every assembly whatever coordinate was set,
+        and each assembly is ~10 times slower.
 
     Returns
     -------
     (model, state)
-        The ``opensim.Model`` and its default ``opensim.State``.
+        The ``opensim.Model`` and its default ``opensim.State``. :func:`clamped_in_file` tells
+        which coordinates the file clamps.
     """
     osim = _opensim()
     p = Path(path)
@@ -52,10 +80,25 @@ def load_model(path: str | PathLike[str]) -> tuple[Any, Any]:
         raise DataError("model file not found", p)
     try:
         model = osim.Model(str(p))
+        cs = model.getCoordinateSet()
+        model.nmbc_clamped = {
+            cs.get(i).getName(): bool(cs.get(i).getDefaultClamped()) for i in range(cs.getSize())
+        }
+        if unclamp:
+            for i in range(cs.getSize()):
+                cs.get(i).setDefaultClamped(False)
         state = model.initSystem()
     except Exception as exc:  # OpenSim raises its own RuntimeError subclasses
         raise DataError(f"OpenSim could not load the model: {exc}", p) from None
     return model, state
+
+
+def clamped_in_file(model: Any, coordinate: str) -> bool:
+    """Whether the model file clamps a coordinate (also after ``load_model(unclamp=True)``)."""
+    flags = getattr(model, "nmbc_clamped", None)
+    if flags is None:
+        return bool(model.getCoordinateSet().get(coordinate).getDefaultClamped())
+    return bool(flags.get(coordinate, False))
 
 
 @dataclass(frozen=True)
@@ -111,61 +154,86 @@ def _free_coordinates(model: Any, state: Any) -> list[Any]:
     return out
 
 
-def crossed_coordinates(
-    model: Any,
-    state: Any,
-    muscles: list[str] | None = None,
-    n_samples: int = 5,
-    tolerance: float = 1e-7,
-) -> dict[str, tuple[str, ...]]:
-    """Find the free coordinates each muscle crosses, as OpenSim computes its length.
-
-    A coordinate is crossed when varying it over its range (others at their defaults, the state
-    assembled so that coupled coordinates and constraints follow) changes the muscle-tendon length
-    by more than ``tolerance`` (m). Locked and dependent coordinates are never returned: a
-    dependent coordinate's effect appears through the independent one that drives it.
-    """
-    names = muscles if muscles is not None else [m.getName() for m in model.getMuscles()]
-    mset = model.getMuscles()
-    for n in names:
-        if not mset.contains(n):
-            raise DataError(f"muscle '{n}' is not in model '{model.getName()}'")
-    handles = [mset.get(n) for n in names]
-    work = model.initSystem()
-    base = [h.getLength(work) for h in handles]
-    crossed: dict[str, list[str]] = {n: [] for n in names}
-    for coord in _free_coordinates(model, work):
-        default = coord.getDefaultValue()
-        lo, hi = coord.getRangeMin(), coord.getRangeMax()
-        changed = [False] * len(handles)
-        for k in range(n_samples):
-            q = lo + (hi - lo) * k / (n_samples - 1)
-            coord.setValue(work, q, True)
-            model.realizePosition(work)
-            for m, h in enumerate(handles):
-                if not changed[m] and abs(h.getLength(work) - base[m]) > tolerance:
-                    changed[m] = True
-        coord.setValue(work, default, True)
-        model.realizePosition(work)
-        for m, n in enumerate(names):
-            if changed[m]:
-                crossed[n].append(coord.getName())
-    return {n: tuple(v) for n, v in crossed.items()}
-
-
 def free_coordinate_names(model: Any, state: Any) -> tuple[str, ...]:
     """Coordinates that are neither locked nor dependent (set by constraints), in model order."""
     return tuple(c.getName() for c in _free_coordinates(model, state))
 
 
+# -- constraints ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Coupler:
+    """A ``CoordinateCouplerConstraint``: dependent = scale · f(independents)."""
+
+    dependent: Any
+    independents: tuple[Any, ...]
+    function: Any
+    scale: float
+
+
+def _couplers(model: Any, state: Any) -> list[_Coupler] | None:
+    """The enforced constraints as couplers in evaluation order, or None if they are not all
+    ``CoordinateCouplerConstraint`` s (or they form a cycle): then only the assembler can
+    satisfy them."""
+    osim = _opensim()
+    cs = model.getCoordinateSet()
+    cons = model.getConstraintSet()
+    found: dict[str, _Coupler] = {}
+    for i in range(cons.getSize()):
+        c = cons.get(i)
+        if not c.isEnforced(state):
+            continue
+        cc = osim.CoordinateCouplerConstraint.safeDownCast(c)
+        if cc is None:
+            return None
+        names = cc.getIndependentCoordinateNames()
+        dep = cc.getDependentCoordinateName()
+        prop = cc.getPropertyByName("scale_factor")
+        scale = float(osim.PropertyHelper.getValueDouble(prop)) if prop is not None else 1.0
+        found[dep] = _Coupler(
+            cs.get(dep), tuple(cs.get(names.get(k)) for k in range(names.getSize())),
+            cc.getFunction(), scale,
+        )  # fmt: skip
+    # Dependents of dependents: evaluate in dependency order.
+    order: list[_Coupler] = []
+    done: set[str] = set()
+    pending = dict(found)
+    while pending:
+        ready = [
+            d for d, c in pending.items()
+            if all(x.getName() not in pending or x.getName() == d for x in c.independents)
+        ]  # fmt: skip
+        if not ready:
+            return None
+        for d in ready:
+            order.append(pending.pop(d))
+            done.add(d)
+    return order
+
+
+def _has_enforced_constraints(model: Any, state: Any) -> bool:
+    cons = model.getConstraintSet()
+    return any(cons.get(i).isEnforced(state) for i in range(cons.getSize()))
+
+
 class PoseSetter:
     """Put a model in a pose, honouring its constraints, for reading lengths and moment arms.
 
-    Each coordinate is set with ``Coordinate.setValue``; the last one with
-    ``enforceConstraints=True``, so that OpenSim assembles the state when the model has
-    constraints (a ``CoordinateCouplerConstraint`` moves the dependent coordinate) and realises
-    positions otherwise. After assembly the set coordinates are checked: if the assembler had to
-    move one (conflicting constraints, or a clamped coordinate), a :class:`DataError` says which.
+    Coordinates are set with ``Coordinate.setValue(..., enforceConstraints=False)`` (only those
+    that changed since the last pose), then the constraints are satisfied:
+
+    - no enforced constraint: positions are realised;
+    - only ``CoordinateCouplerConstraint`` s (Rajagopal's patella, a coupled knee): each
+      dependent coordinate is set to the constraint's own function of its independent ones and
+      positions are realised; OpenSim's constraint error is checked (falling back to the
+      assembler if it is not ~0). This is exactly what the assembler converges to, 20 times
+      faster;
+    - other constraints: OpenSim assembles the state (``Model::assemble``).
+
+    Afterwards the set coordinates are checked: if OpenSim moved one (conflicting constraints,
+    a clamped coordinate), a :class:`DataError` says which. :func:`load_model` with
+    ``unclamp=True`` avoids the moves clamped ranges cause at their limits.
 
     Parameters
     ----------
@@ -175,6 +243,8 @@ class PoseSetter:
         Coordinates that :meth:`set` receives values for, in that order.
     held
         Other coordinates and the values to hold them at (set once, here).
+    tolerance
+        Largest accepted move of a set coordinate (rad or m).
     """
 
     def __init__(
@@ -195,28 +265,226 @@ class PoseSetter:
         self.coords = [cs.get(n) for n in names]
         self.tolerance = tolerance
         self._last: list[float | None] = [None] * len(self.coords)
+        if not _has_enforced_constraints(model, state):
+            self.mode = "plain"
+            self._chain: list[_Coupler] = []
+        else:
+            chain = _couplers(model, state)
+            self.mode = "couplers" if chain is not None else "assemble"
+            self._chain = chain or []
+        self._qerr_tol = 1e-9
+        osim = _opensim()
+        self._args = [osim.Vector(len(c.independents), 0.0) for c in self._chain]
         for n, v in (held or {}).items():
             cs.get(n).setValue(state, float(v), False)
-        if held and not self.coords:
+        self._satisfy()
+
+    def _satisfy(self) -> None:
+        model, state = self.model, self.state
+        if self.mode == "couplers":
+            for c, x in zip(self._chain, self._args, strict=True):
+                for k, ind in enumerate(c.independents):
+                    x.set(k, ind.getValue(state))
+                c.dependent.setValue(state, c.scale * c.function.calcValue(x), False)
+            model.realizePosition(state)
+            err = state.getQErr()
+            if err.size() and max(abs(err.get(i)) for i in range(err.size())) > self._qerr_tol:
+                # Not what the constraints say (a clamped dependent, a scale we misread):
+                # let OpenSim assemble, from now on.
+                log.info("coupled coordinates do not satisfy the constraints: assembling poses")
+                self.mode = "assemble"
+                self._satisfy()
+        elif self.mode == "assemble":
             model.assemble(state)
-        model.realizePosition(state)
+            model.realizePosition(state)
+        else:
+            model.realizePosition(state)
 
     def set(self, values: Any) -> None:
-        """Set the coordinates (rad or m) and realise the position stage."""
-        n = len(self.coords)
-        for i in range(n):
+        """Set the coordinates (rad or m), satisfy the constraints, realise positions."""
+        for i, c in enumerate(self.coords):
             v = float(values[i])
-            self.coords[i].setValue(self.state, v, i == n - 1)
-            self._last[i] = v
-        self.model.realizePosition(self.state)
+            if v != self._last[i] or self.mode == "assemble":
+                c.setValue(self.state, v, False)
+                self._last[i] = v
+        self._satisfy()
         for i, c in enumerate(self.coords):
             got = c.getValue(self.state)
             if abs(got - float(values[i])) > self.tolerance:
+                self._last[i] = None
                 raise DataError(
                     f"OpenSim moved coordinate '{c.getName()}' from {float(values[i]):.6g} to "
                     f"{got:.6g} when assembling the pose (clamped coordinate or conflicting "
                     "constraints)"
                 )
+
+
+# -- crossed coordinates ----------------------------------------------------------------------
+
+
+def _base(frame: Any) -> str:
+    return str(frame.findBaseFrame().getAbsolutePathString())
+
+
+def _path_dependencies(model: Any, muscle: Any) -> tuple[set[str], set[str]] | None:
+    """Bodies a muscle's path is attached to (points, wrap objects) and the coordinates its
+    moving / conditional points depend on; None if the path is not a ``GeometryPath``."""
+    osim = _opensim()
+    gp = osim.GeometryPath.safeDownCast(muscle.getPath())
+    if gp is None:
+        return None
+    bodies: set[str] = set()
+    coords: set[str] = set()
+    pps = gp.getPathPointSet()
+    for k in range(pps.getSize()):
+        pp = pps.get(k)
+        bodies.add(_base(pp.getParentFrame()))
+        mp = osim.MovingPathPoint.safeDownCast(pp)
+        if mp is not None:
+            for has, get in (
+                (mp.hasXCoordinate, mp.getXCoordinate),
+                (mp.hasYCoordinate, mp.getYCoordinate),
+                (mp.hasZCoordinate, mp.getZCoordinate),
+            ):
+                if has():
+                    coords.add(get().getName())
+        cp = osim.ConditionalPathPoint.safeDownCast(pp)
+        if cp is not None and cp.hasCoordinate():
+            coords.add(cp.getCoordinate().getName())
+    ws = gp.getWrapSet()
+    for k in range(ws.getSize()):
+        bodies.add(_base(ws.get(k).getWrapObject().getFrame()))
+    return bodies, coords
+
+
+def _spanned_coordinates(model: Any, state: Any, names: list[str]) -> dict[str, set[str]] | None:
+    """Coordinates that can change each muscle's length, from the model's structure.
+
+    A joint can change the length only if it lies on the tree path between two of the bodies
+    the muscle's path is attached to; so can the coordinates its moving and conditional points
+    depend on, and the independent coordinates that drive any of those through a
+    ``CoordinateCouplerConstraint``. None when the model has other enforced constraints (a
+    closed loop may couple anything) — then every free coordinate is a candidate.
+    """
+    chain = _couplers(model, state) if _has_enforced_constraints(model, state) else []
+    if chain is None:
+        return None
+    adjacent: dict[str, list[tuple[str, tuple[str, ...]]]] = {}
+    js = model.getJointSet()
+    for i in range(js.getSize()):
+        j = js.get(i)
+        a, b = _base(j.getParentFrame()), _base(j.getChildFrame())
+        cn = tuple(j.get_coordinates(k).getName() for k in range(j.numCoordinates()))
+        adjacent.setdefault(a, []).append((b, cn))
+        adjacent.setdefault(b, []).append((a, cn))
+    drivers = {c.dependent.getName(): [x.getName() for x in c.independents] for c in chain}
+    mset = model.getMuscles()
+    out: dict[str, set[str]] = {}
+    for name in names:
+        deps = _path_dependencies(model, mset.get(name))
+        if deps is None:
+            return None
+        bodies, coords = deps
+        bodies_l = sorted(bodies)
+        cand = set(coords)
+        if bodies_l:
+            # Root the (tree) body graph at one of the path's bodies; the joints on the way
+            # from every other path body to it are the spanned ones.
+            root = bodies_l[0]
+            parent: dict[str, tuple[str, tuple[str, ...]] | None] = {root: None}
+            todo = [root]
+            while todo:
+                u = todo.pop()
+                for v, cn in adjacent.get(u, []):
+                    if v not in parent:
+                        parent[v] = (u, cn)
+                        todo.append(v)
+            for b in bodies_l[1:]:
+                while b in parent and parent[b] is not None:
+                    u, cn = parent[b]  # type: ignore[misc]
+                    cand.update(cn)
+                    b = u
+        grow = True
+        while grow:
+            grow = False
+            for dep, ind in drivers.items():
+                if dep in cand and not set(ind) <= cand:
+                    cand.update(ind)
+                    grow = True
+        out[name] = cand
+    return out
+
+
+def crossed_coordinates(
+    model: Any,
+    state: Any,
+    muscles: list[str] | None = None,
+    n_samples: int = 5,
+    tolerance: float = 1e-6,
+    relative_tolerance: float = 1e-4,
+    progress: ProgressFn | None = None,
+) -> dict[str, tuple[str, ...]]:
+    """Find the free coordinates each muscle crosses, as OpenSim computes its length.
+
+    A coordinate is crossed when the muscle-tendon length changes as it varies over its range
+    with every other free coordinate held at its default, each pose satisfying the constraints
+    (coupled coordinates follow). "Changes": the spread of the lengths over ``n_samples``
+    values exceeds ``tolerance`` (m) and ``relative_tolerance`` times the largest spread any
+    coordinate gives that muscle, so that a coordinate moved by the assembler (a Rajagopal
+    knee held at its limit moves ~1e-5 rad at every assembly of a clamped model) is not taken
+    for one the muscle crosses. Only coordinates that can change the length at all are tried
+    (joints between the bodies of the muscle's path, coordinates of its moving or conditional
+    points and those that drive them through coupler constraints): a pelvis or arm coordinate
+    is never crossed by a leg muscle. Locked and dependent coordinates are never returned: a
+    dependent coordinate's effect appears through the independent one that drives it.
+
+    Returns
+    -------
+    dict
+        Muscle → crossed coordinates in model order.
+    """
+    names = list(muscles) if muscles is not None else [m.getName() for m in model.getMuscles()]
+    mset = model.getMuscles()
+    for n in names:
+        if not mset.contains(n):
+            raise DataError(f"muscle '{n}' is not in model '{model.getName()}'")
+    report = progress or _no_progress
+    free = _free_coordinates(model, state)
+    free_names = [c.getName() for c in free]
+    spanned = _spanned_coordinates(model, state, names)
+    if spanned is None:
+        spanned = {n: set(free_names) for n in names}
+    handles = {n: mset.get(n) for n in names}
+    defaults = [float(c.getDefaultValue()) for c in free]
+    setter = PoseSetter(model, state, free_names, tolerance=math.inf)
+    setter.set(defaults)
+    spread: dict[str, dict[str, float]] = {n: {} for n in names}
+    work = [(j, c) for j, c in enumerate(free) if any(c.getName() in spanned[n] for n in names)]
+    total = len(work) * n_samples
+    report("crossed coordinates", 0, total)
+    done = 0
+    for j, coord in work:
+        cname = coord.getName()
+        who = [n for n in names if cname in spanned[n]]
+        lo, hi = coord.getRangeMin(), coord.getRangeMax()
+        lengths: dict[str, list[float]] = {n: [] for n in who}
+        pose = list(defaults)
+        for k in range(n_samples):
+            pose[j] = lo + (hi - lo) * k / (n_samples - 1)
+            setter.set(pose)
+            for n in who:
+                lengths[n].append(handles[n].getLength(state))
+            done += 1
+            report("crossed coordinates", done, total)
+        for n in who:
+            spread[n][cname] = max(lengths[n]) - min(lengths[n])
+        setter.set(defaults)
+    out: dict[str, tuple[str, ...]] = {}
+    for n in names:
+        top = max(spread[n].values(), default=0.0)
+        limit = max(tolerance, relative_tolerance * top)
+        out[n] = tuple(c for c in free_names if spread[n].get(c, 0.0) > limit)
+    return out
 
 
 def conditional_path_points(model: Any, muscle: str) -> list[tuple[str, str, float, float]]:
@@ -380,10 +648,15 @@ def moving_point_knots(
     return sorted(found.items())
 
 
-def describe_model(path: str | PathLike[str]) -> ModelInfo:
-    """Coordinates with their ranges and muscles with the coordinates they cross."""
-    osim = _opensim()
-    model, state = load_model(path)
+def describe_model(path: str | PathLike[str], progress: ProgressFn | None = None) -> ModelInfo:
+    """Coordinates with their ranges and muscles with the coordinates they cross.
+
+    ``progress(stage, done, total)`` is called while the crossings are found (OpenSim poses).
+    """
+    report = progress or _no_progress
+    report("loading the model", 0, 1)
+    model, state = load_model(path, unclamp=True)
+    report("loading the model", 1, 1)
     coords = []
     cs = model.getCoordinateSet()
     for i in range(cs.getSize()):
@@ -400,7 +673,7 @@ def describe_model(path: str | PathLike[str]) -> ModelInfo:
                 dependent=bool(c.isDependent(state)),
             )
         )
-    crossings = crossed_coordinates(model, state)
+    crossings = crossed_coordinates(model, state, progress=progress)
     muscles = []
     for m in model.getMuscles():
         muscles.append(
@@ -414,7 +687,6 @@ def describe_model(path: str | PathLike[str]) -> ModelInfo:
                 coordinates=crossings[m.getName()],
             )
         )
-    del osim
     return ModelInfo(model.getName(), str(path), tuple(coords), tuple(muscles))
 
 
