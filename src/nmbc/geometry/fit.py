@@ -74,7 +74,7 @@ DEFAULT_TOLERANCE = (1e-4, 5e-4)
 #: Held-out random poses per group of muscles sharing coordinates.
 DEFAULT_VALIDATION_POSES = 500
 #: Refinement rounds at most.
-DEFAULT_MAX_REFINEMENTS = 10
+DEFAULT_MAX_REFINEMENTS = 16
 #: Largest tensor grid (OpenSim poses) of one group.
 DEFAULT_MAX_POSES = 400_000
 #: Samples are taken this far inside a breakpoint, so each segment sees only its own branch.
@@ -814,14 +814,16 @@ class _GroupFit:
     def _refine(
         self, k: int, e_len: np.ndarray, e_arm: np.ndarray
     ) -> tuple[str, tuple[np.ndarray, np.ndarray]]:
-        """Refine member ``k`` where it misses: every axis whose moment arm misses, or the one
-        with the largest relative moment-arm error if only the length misses. Returns '' and
-        the box of the missing poses, or why it cannot refine."""
+        """Refine member ``k`` where it misses: along every axis whose moment arm misses, or
+        the one with the largest relative moment-arm error if only the length misses. Returns
+        '' and the box of the missing poses, or why it cannot refine."""
         tol = self.tolerance
         assert tol is not None
         m = self.members[k]
         target = (_MARGIN * tol[0], _MARGIN * tol[1])
         r_axis = e_arm[:, k, :].max(axis=0) / target[1]
+        # Every axis whose moment arm misses: a kink along a curve across two coordinates
+        # (two path points passing each other) needs resolution along both.
         axes_to = [int(j) for j in np.nonzero(r_axis > 1.0)[0]]
         if axes_to:
             misses = {j: e_arm[:, k, j] > target[1] for j in axes_to}
