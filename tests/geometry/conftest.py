@@ -135,3 +135,14 @@ def test_leg(tmp_path_factory: pytest.TempPathFactory) -> Path:
     osim = pytest.importorskip("opensim")
     osim.Logger.setLevelString("error")
     return _build(osim, tmp_path_factory.mktemp("model") / "test_leg.osim")
+
+
+@pytest.fixture(scope="session")
+def rajagopal_like(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A Rajagopal-style leg (walker knee, coupled patella, clamped coordinates at their
+    limits; see geometry_models.py), built once per session with OpenSim's API."""
+    osim = pytest.importorskip("opensim")
+    osim.Logger.setLevelString("error")
+    from geometry_models import build_rajagopal_like
+
+    return build_rajagopal_like(osim, tmp_path_factory.mktemp("rajagopal") / "rajagopal_like.osim")

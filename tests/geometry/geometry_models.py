@@ -11,7 +11,11 @@ What makes Rajagopal et al. (2016) models hard for a geometry fit, in a small mo
   moves ``knee_angle_r`` (at its limit) by ~1e-5 rad whatever coordinate was set;
 - a pelvis with six coordinates, a lumbar joint and an arm, which no leg muscle crosses;
 - ``gaslat_r`` wraps over a cylinder on the femoral condyles and has a ``ConditionalPathPoint``
-  (active for knee flexion above 45°); ``recfem_r`` and ``vasint_r`` insert on the patella.
+  (active for knee flexion above 45°); ``recfem_r`` and ``vasint_r`` insert on the patella;
+- ``mid_r`` runs through a ``MovingPathPoint`` in the middle of its path, where OpenSim's
+  ``computeMomentArm`` misses part of the point's motion (about 2 mm off −dL/dq);
+- ``kink_r``: a femur point and a tibia point that pass through each other (1 µm apart) at
+  57.3° knee flexion: its length has a kink there, which no spline can follow.
 
 Coordinates crossed, by anatomy (what the tests expect): ``recfem_r`` and ``bflh_r`` the three
 hip rotations and the knee; ``vasint_r`` the knee (through the coupled patella only);
@@ -33,7 +37,11 @@ EXPECTED_CROSSINGS = {
     "soleus_r": ("ankle_angle_r", "subtalar_angle_r"),
     "perlong_r": ("ankle_angle_r", "subtalar_angle_r"),
     "tibant_r": ("ankle_angle_r", "subtalar_angle_r"),
+    "mid_r": ("knee_angle_r",),
+    "kink_r": ("knee_angle_r",),
 }
+#: Where kink_r's two points meet (rad of knee flexion).
+KINK_AT = 1.0
 
 KNEE_X = (0.0, 0.174533, 0.349066, 0.698132, 1.0472, 1.39626, 1.74533, 2.0944)
 
@@ -86,9 +94,9 @@ def build_rajagopal_like(osim: Any, path: Path) -> Path:
 
     rot3 = lambda a, b, c: [(a, z_, None), (b, x_, None), (c, y_, None)]  # noqa: E731
     none3 = [(None, x_, None), (None, y_, None), (None, z_, None)]
+    translations = [("pelvis_tx", x_, None), ("pelvis_ty", y_, None), ("pelvis_tz", z_, None)]
     custom("ground_pelvis", g, (0, 0, 0), pelvis,
-           rot3("pelvis_tilt", "pelvis_list", "pelvis_rotation")
-           + [("pelvis_tx", x_, None), ("pelvis_ty", y_, None), ("pelvis_tz", z_, None)])  # fmt: skip
+           [*rot3("pelvis_tilt", "pelvis_list", "pelvis_rotation"), *translations])  # fmt: skip
     custom("hip_r", pelvis, (-0.056, -0.078, 0.077), femur, rot3(*HIP) + none3)
     # The walker knee: flexion about −z, the tibia translating with the knee angle.
     custom("walker_knee_r", femur, (-0.004, -0.404, 0.0), tibia, [
@@ -193,9 +201,36 @@ def build_rajagopal_like(osim: Any, path: Path) -> Path:
     gas.updGeometryPath().addPathWrap(condyles)
     muscle("soleus_r", [(tibia, (-0.0024, -0.153, 0.007)), (calcn, (0.0, 0.03, -0.005))])
     muscle("perlong_r", [(tibia, (0.0005, -0.05, 0.036)), (tibia, (-0.0207, -0.39, 0.0286)),
-                         (calcn, (0.0438, 0.023, 0.0221)), (calcn, (0.1203, 0.0085, -0.0184))])  # fmt: skip
+                         (calcn, (0.0438, 0.023, 0.0221)),
+                         (calcn, (0.1203, 0.0085, -0.0184))])  # fmt: skip
     muscle("tibant_r", [(tibia, (0.0179, -0.16, 0.0115)), (tibia, (0.0329, -0.39, -0.0177)),
                         (calcn, (0.1166, 0.0178, -0.0305))])  # fmt: skip
+    mid = muscle("mid_r", [(femur, (0.03, -0.15, 0.0))])
+    mp = osim.MovingPathPoint()
+    mp.setName("mid_r-moving")
+    mp.setParentFrame(femur)
+    sx = osim.SimmSpline()
+    for x, y in zip((0, 0.5, 1.0, 1.5, 2.0944), (0.045, 0.05, 0.06, 0.065, 0.07), strict=True):
+        sx.addPoint(x, y)
+    mp.set_x_location(sx)
+    mp.set_y_location(osim.Constant(-0.39))
+    mp.set_z_location(osim.Constant(0.0))
+    knee = cs.get("knee_angle_r")
+    mp.setXCoordinate(knee)
+    mp.setYCoordinate(knee)
+    mp.setZCoordinate(knee)
+    mid.updGeometryPath().updPathPointSet().adoptAndAppend(mp)
+    mp.thisown = False
+    mid.addNewPathPoint("mid_r-P3", tibia, osim.Vec3(0.04, -0.05, 0.0))
+    m.finalizeConnections()
+    state = m.initSystem()
+    # kink_r: the tibia point is where the femur point is at KINK_AT (1 µm aside).
+    on_femur = osim.Vec3(0.026, -0.404, 0.0)
+    knee.setValue(state, KINK_AT, True)
+    m.realizePosition(state)
+    at = femur.findStationLocationInAnotherFrame(state, on_femur, tibia)
+    muscle("kink_r", [(femur, (0.026, -0.404, 0.0)),
+                      (tibia, (at.get(0), at.get(1), at.get(2) + 1e-6))])  # fmt: skip
     m.finalizeConnections()
     m.initSystem()
     m.printToXML(str(path))

@@ -54,11 +54,12 @@ def inspect_table(path: Path) -> dict:
     }
 
 
-def inspect_model(path: Path) -> dict:
-    """Summary of an ``.osim`` model (needs the opensim extra)."""
+def inspect_model(path: Path, progress=None) -> dict:
+    """Summary of an ``.osim`` model (needs the opensim extra); ``progress(stage, done,
+    total)`` follows the OpenSim poses that find the crossed coordinates."""
     from nmbc.io.osim import describe_model
 
-    info = describe_model(path)
+    info = describe_model(path, progress=progress)
     return {
         "path": str(path),
         "kind": "model",
@@ -93,15 +94,15 @@ def inspect_model(path: Path) -> dict:
     }
 
 
-def inspect_file(path: Path) -> dict:
-    """Dispatch on the file type."""
+def inspect_file(path: Path, progress=None) -> dict:
+    """Dispatch on the file type (``progress`` is used for models)."""
     suffix = path.suffix.lower()
     if not path.exists():
         raise DataError("file not found", path)
     if suffix in (".sto", ".mot"):
         return inspect_table(path)
     if suffix == ".osim":
-        return inspect_model(path)
+        return inspect_model(path, progress)
     if suffix == ".c3d":
         from nmbc.io.c3d import describe_c3d  # provided by the EMG input stage
 
@@ -158,7 +159,13 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
     ) -> None:
         """Show what a file holds: columns, rows, rate and units; or coordinates and muscles."""
-        info = inspect_file(file)
+        if file.suffix.lower() == ".osim" and file.exists():
+            from nmbc.cli._progress import progress_bars
+
+            with progress_bars(not as_json) as progress:
+                info = inspect_file(file, progress)
+        else:
+            info = inspect_file(file)
         if as_json:
             print_json(info)
         else:

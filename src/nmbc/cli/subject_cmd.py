@@ -81,10 +81,18 @@ def register(app: typer.Typer) -> None:
         muscles: list[str] = typer.Option(
             ..., "--muscles", help="Muscles to include (comma separated or repeated)."
         ),
-        geometry: Path = typer.Option(..., "--geometry", help="nmbc geometry file for them."),
+        geometry: str = typer.Option(
+            ...,
+            "--geometry",
+            help="nmbc geometry file for them, or the name of a shipped one "
+            "(nmbc geometry list), e.g. gait2392_lowerleg.",
+        ),
         output: Path = typer.Option(..., "--output", "-o", help="Subject file to write (.toml)."),
         dofs: list[str] = typer.Option(
-            [], "--dofs", help="Degrees of freedom (default: every coordinate the muscles cross)."
+            [],
+            "--dofs",
+            help="Degrees of freedom (default: every coordinate of the geometry the muscles "
+            "cross).",
         ),
         channel: list[str] = typer.Option(
             [],
@@ -96,17 +104,20 @@ def register(app: typer.Typer) -> None:
         tendon: str = typer.Option("elastic", "--tendon", help="elastic or stiff."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
-        """Create a subject from an OpenSim model's muscle parameters (opensim extra)."""
+        """Create a subject from an OpenSim model's muscle parameters (opensim extra).
+
+        The arguments, the geometry and the DOFs are checked before OpenSim is loaded.
+        """
+        from nmbc.cli._progress import progress_bars
         from nmbc.model.create import create_subject
-        from nmbc.model.subject import save_subject
+        from nmbc.model.subject import load_subject, save_subject
 
-        subject = create_subject(
-            osim, _split(muscles), geometry, output, dofs=_split(dofs) or None,
-            channels=_channels(channel), name=name, tendon=tendon,
-        )  # fmt: skip
+        with progress_bars(not as_json) as progress:
+            subject = create_subject(
+                osim, _split(muscles), geometry, output, dofs=_split(dofs) or None,
+                channels=_channels(channel), name=name, tendon=tendon, progress=progress,
+            )  # fmt: skip
         written = save_subject(subject, output, header=f"nmbc subject created from {osim.name}")
-        from nmbc.model.subject import load_subject
-
         subject = load_subject(written)
         if as_json:
             print_json({"written": str(written), **_summary(subject)})

@@ -806,7 +806,7 @@ class _GroupFit:
                     extra.append(box[0] + (box[1] - box[0]) * self.rng.random((n // 5, len(lo))))
             if not changed:
                 break
-            self._add_validation(np.concatenate(extra), "checking")
+            self._add_validation(np.concatenate(extra), "checking more poses for")
             self.rounds += 1
         e_len, e_arm = self._errors()
         self._finish(e_len, e_arm, stopped)
@@ -880,9 +880,13 @@ class _GroupFit:
         for k, m in enumerate(self.members):
             per_axis = e_arm[:, k, :].max(axis=0)
             j = int(np.argmax(per_axis))
-            met = tol is None or (e_len[:, k].max() <= tol[0] and e_arm[:, k, :].max() <= tol[1])
+            met = (
+                None
+                if tol is None
+                else bool(e_len[:, k].max() <= tol[0] and e_arm[:, k, :].max() <= tol[1])
+            )
             self.validation[m] = MuscleValidation(
-                float(e_len[:, k].max()), float(per_axis[j]), self.coords[j], bool(met)
+                float(e_len[:, k].max()), float(per_axis[j]), self.coords[j], met
             )
             if met or tol is None:
                 continue

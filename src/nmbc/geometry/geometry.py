@@ -91,13 +91,14 @@ class MuscleValidation:
 
     ``max_moment_arm_error`` is against the geometric moment arm −dL/dq (central differences of
     OpenSim's lengths), the quantity the spline represents; ``worst_coordinate`` is where it
-    is largest; ``tolerance_met`` says whether the fit reached its tolerance.
+    is largest; ``tolerance_met`` says whether the fit reached its tolerance (None: fitted
+    without one).
     """
 
     max_length_error: float
     max_moment_arm_error: float
     worst_coordinate: str
-    tolerance_met: bool
+    tolerance_met: bool | None
 
 
 def _pydantic_message(exc: ValidationError) -> str:
@@ -413,7 +414,7 @@ class Geometry:
                     if m.validation_max_moment_arm_error_m is not None
                     else float("nan"),
                     m.validation_worst_coordinate or "",
-                    bool(m.tolerance_met),
+                    m.tolerance_met,
                 )
         coords = tuple(
             CoordinateRange(c.name, c.range[0], c.range[1], c.motion_type, c.nodes)

@@ -33,6 +33,7 @@ __all__ = [
     "free_coordinate_names",
     "load_model",
     "moving_point_knots",
+    "muscle_parameters",
     "path_switches",
 ]
 
@@ -275,8 +276,9 @@ class PoseSetter:
         self._qerr_tol = 1e-9
         osim = _opensim()
         self._args = [osim.Vector(len(c.independents), 0.0) for c in self._chain]
-        for n, v in (held or {}).items():
-            cs.get(n).setValue(state, float(v), False)
+        self._held = [(cs.get(n), float(v)) for n, v in (held or {}).items()]
+        for c, v in self._held:
+            c.setValue(state, v, False)
         self._satisfy()
 
     def _satisfy(self) -> None:
@@ -295,6 +297,10 @@ class PoseSetter:
                 self.mode = "assemble"
                 self._satisfy()
         elif self.mode == "assemble":
+            # The assembler may move any coordinate (a clamped one at its limit drifts by
+            # ~1e-5 rad per assembly): start every assembly from the held values.
+            for c, v in self._held:
+                c.setValue(state, v, False)
             model.assemble(state)
             model.realizePosition(state)
         else:
@@ -646,6 +652,55 @@ def moving_point_knots(
                 if lo < x < hi and x not in found:
                     found[x] = f"knot of MovingPathPoint {mp.getName()} {axis}({coordinate})"
     return sorted(found.items())
+
+
+def muscle_parameters(
+    path: str | PathLike[str], muscles: list[str]
+) -> tuple[str, str, dict[str, dict[str, float]]]:
+    """Published parameters of some muscles, read without building the multibody system.
+
+    Returns
+    -------
+    (model name, SHA-256 of the file, {muscle: {max_isometric_force (N),
+    optimal_fiber_length (m), tendon_slack_length (m), pennation_angle (rad)}})
+
+    Raises
+    ------
+    ConfigError
+        A muscle that is not in the model (all of them named).
+    """
+    import hashlib
+
+    from nmbc.errors import ConfigError
+
+    osim = _opensim()
+    p = Path(path)
+    if not p.is_file():
+        raise DataError("model file not found", p)
+    try:
+        model = osim.Model(str(p))
+    except Exception as exc:
+        raise DataError(f"OpenSim could not load the model: {exc}", p) from None
+    fs = model.getForceSet()
+    handles = {}
+    for m in muscles:
+        h = osim.Muscle.safeDownCast(fs.get(m)) if fs.contains(m) else None
+        if h is not None:
+            handles[m] = h
+    unknown = [m for m in muscles if m not in handles]
+    if unknown:
+        raise ConfigError(f"--muscles: {', '.join(unknown)} not in model '{model.getName()}'")
+    out = {
+        m: {
+            "max_isometric_force": float(h.getMaxIsometricForce()),
+            "optimal_fiber_length": float(h.getOptimalFiberLength()),
+            "tendon_slack_length": float(h.getTendonSlackLength()),
+            "pennation_angle": float(h.getPennationAngleAtOptimalFiberLength()),
+        }
+        for m, h in handles.items()
+    }
+    sha = hashlib.sha256(p.read_bytes()).hexdigest()
+    return str(model.getName()), sha, out
 
 
 def describe_model(path: str | PathLike[str], progress: ProgressFn | None = None) -> ModelInfo:
