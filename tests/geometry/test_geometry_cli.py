@@ -48,8 +48,16 @@ def test_check_json_keys_and_threshold(capsys, test_leg: Path, fitted_file: Path
     code, stdout, err = run(capsys, *args)
     assert code == 0, err
     report = json.loads(stdout)
-    assert set(report) == {"max_length_error_mm", "max_moment_arm_error_mm", "per_muscle"}
+    assert set(report) == {
+        "poses", "n_poses", "seed", "max_length_error_mm", "max_moment_arm_error_mm",
+        "max_effective_moment_arm_error_mm", "per_muscle",
+    }  # fmt: skip
     assert set(report["per_muscle"]) == {"gastro", "quad"}
+    per = report["per_muscle"]["gastro"]["per_coordinate"]["knee_ang"]
+    assert set(per) == {
+        "max_geometric_error_mm", "rms_geometric_error_mm", "max_effective_error_mm",
+        "rms_effective_error_mm", "max_effective_minus_geometric_mm",
+    }  # fmt: skip
     assert report["per_muscle"]["gastro"]["max_length_error_mm"] <= report["max_length_error_mm"]
     code, _, err = run(capsys, *args, "--max-moment-arm-error-mm", "1e-9")
     assert code == 3 and "moment-arm error" in err and err.count("\n") == 1
@@ -116,3 +124,51 @@ def test_console_script_error_contract(tmp_path: Path) -> None:
     )  # fmt: skip
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "geometry file not found" in res.stderr
+
+
+def test_cli_defaults_are_the_librarys() -> None:
+    # geometry_cmd repeats them so that --help does not import numba.
+    from nmbc.cli import geometry_cmd
+    from nmbc.geometry import fit
+
+    for name in ("DEFAULT_NODES", "DEFAULT_SAMPLES_PER_INTERVAL", "DEFAULT_VALIDATION_POSES",
+                 "DEFAULT_MAX_REFINEMENTS", "DEFAULT_MAX_POSES"):  # fmt: skip
+        assert getattr(geometry_cmd, name) == getattr(fit, name), name
+    assert geometry_cmd._parse_tolerance("0.1,0.5") == pytest.approx(fit.DEFAULT_TOLERANCE)
+
+
+def test_progress_bars_draw_counts_on_a_terminal(test_leg: Path) -> None:
+    import io
+
+    from rich.console import Console
+
+    from nmbc.cli._progress import progress_bars
+    from nmbc.geometry.fit import fit
+
+    buf = io.StringIO()
+    con = Console(file=buf, force_terminal=True, width=120)
+    with progress_bars(True, con) as progress:
+        res = fit(test_leg, ["biart"], nodes=4, validation_poses=20, progress=progress)
+    text = buf.getvalue()
+    n = res.geometry.fit_info["opensim_poses"]
+    assert "sampling biart over hip_flex, knee_ang" in text and "ETA" in text
+    assert "crossed coordinates" in text and "checking biart" in text
+    assert "/" in text and n > 0
+    quiet = io.StringIO()
+    with progress_bars(True, Console(file=quiet)) as progress:  # not a terminal: nothing drawn
+        progress("stage", 1, 2)
+    assert quiet.getvalue() == ""
+
+
+@pytest.mark.parametrize("text", ["0.1", "off", "0.1,0.5", "a,b", "0,1", "1,2,3"])
+def test_parse_tolerance(text: str) -> None:
+    from nmbc.cli.geometry_cmd import _parse_tolerance
+    from nmbc.errors import ConfigError
+
+    if text in ("a,b", "0,1", "1,2,3"):
+        with pytest.raises(ConfigError, match="--tolerance"):
+            _parse_tolerance(text)
+    else:
+        got = _parse_tolerance(text)
+        want = {"0.1": (1e-4, 1e-4), "off": None, "0.1,0.5": (1e-4, 5e-4)}[text]
+        assert got == (pytest.approx(want) if want else None)

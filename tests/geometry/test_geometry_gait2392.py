@@ -84,7 +84,7 @@ def test_the_trap_is_real_without_the_breakpoint(gait2392: Path, check) -> None:
 
     kw = dict(coordinates=["knee_angle_r", "ankle_angle_r"], ranges=WALKING, nodes=24)
     kw["ranges"] = {k: v for k, v in WALKING.items() if k.endswith("_r")}
-    plain = fit_geometry(gait2392, ["med_gas_r"], split_at_switches=False, **kw)
+    plain = fit_geometry(gait2392, ["med_gas_r"], split_at_switches=False, tolerance=None, **kw)
     split = fit_geometry(gait2392, ["med_gas_r"], **kw)
     bad = check(gait2392, plain, n_poses=500, seed=5)
     good = check(gait2392, split, n_poses=500, seed=5)
@@ -131,3 +131,20 @@ def test_fitted_geometry_against_ceinmsrt_on_walk36(reference: Path, walk36: Pat
             assert d.max() < 5e-3, (m, c, d.max())
             if c == "ankle_angle_r":  # ankle moment arms: no kinks in walking, agree closely
                 assert d.max() < 2e-4, (m, d.max())
+
+
+@pytest.mark.slow
+def test_peronei_over_the_model_ranges_meet_the_tolerance(gait2392: Path, check) -> None:
+    # Issue 17 item 3: with the defaults (every crossed coordinate, the model's ±90° ankle and
+    # subtalar ranges) the peronei were 12.7 mm off about the subtalar angle: the segment from
+    # the tibia to the calcaneus shrinks to < 1 mm near subtalar −40° (a near-kink). Refined to
+    # the tolerance, on 500 random poses the fit does not see.
+    from nmbc.geometry.fit import fit
+
+    res = fit(gait2392, ["per_long_r", "per_brev_r"])
+    assert not res.misses, [m.message() for m in res.misses]
+    geo = res.geometry
+    assert geo.ranges["subtalar_angle_r"] == pytest.approx((-math.pi / 2, math.pi / 2), abs=1e-6)
+    report = check(gait2392, geo, n_poses=500, seed=0, effective=False)
+    assert report.max_length_error_mm <= LENGTH_MM, report.to_json()
+    assert report.max_moment_arm_error_mm <= ARM_MM, report.to_json()

@@ -53,9 +53,9 @@ def test_breakpoints_at_conditional_switch_and_moving_point_knots(fitted) -> Non
 def test_check_against_opensim_meets_targets(test_leg: Path, fitted) -> None:
     report = check_geometry(test_leg, fitted, n_poses=500, seed=1)
     assert report.n_poses == 500
-    assert set(report.to_json()) == {"max_length_error_mm", "max_moment_arm_error_mm", "per_muscle"}
     assert report.max_length_error_mm <= LENGTH_MM, report.to_json()
-    assert report.max_moment_arm_error_mm <= ARM_MM, report.to_json()
+    assert report.max_moment_arm_error_mm <= ARM_MM, report.to_json()  # geometric
+    assert report.max_effective_moment_arm_error_mm <= ARM_MM, report.to_json()
     assert set(report.per_muscle) == {"quad", "biart", "gastro", "mover"}
 
 
@@ -80,10 +80,12 @@ def test_coupled_patella_is_honoured(test_leg: Path, fitted) -> None:
 
 
 def test_without_the_breakpoint_the_jump_spoils_the_fit(test_leg: Path, fitted) -> None:
-    # The trap of issue 3, on the test model: one smooth spline across the jump rings.
+    # The trap of issue 3, on the test model: one smooth spline across the jump rings (a fixed
+    # grid: refining could only crowd intervals around the jump).
     plain = fit_geometry(
-        test_leg, ["gastro"], nodes=8, samples_per_interval=2, split_at_switches=False
-    )
+        test_leg, ["gastro"], nodes=8, samples_per_interval=2, split_at_switches=False,
+        tolerance=None,
+    )  # fmt: skip
     bad = check_geometry(test_leg, plain, n_poses=200, seed=2)
     good = check_geometry(test_leg, fitted.subset(["gastro"]), n_poses=200, seed=2)
     assert bad.max_length_error_mm > 10 * LENGTH_MM

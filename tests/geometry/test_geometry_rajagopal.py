@@ -90,6 +90,7 @@ def test_crossed_coordinates_follow_anatomy(rajagopal_like: Path, unclamp: bool)
     assert crossed_coordinates(model, state) == EXPECTED_CROSSINGS
 
 
+@pytest.mark.slow  # every pose assembled by OpenSim with clamps: ~20 ms each
 def test_crossings_robust_when_the_assembler_moves_the_knee(rajagopal_like, monkeypatch) -> None:
     # A model whose constraints only OpenSim's assembler can satisfy: every free coordinate is
     # a candidate and each clamped assembly moves the knee (at its limit) by ~1e-5 rad. The
@@ -177,6 +178,7 @@ def test_fit_progress_counts(fitted) -> None:
     _assert_counts_complete(rec)
 
 
+@pytest.mark.slow  # every pose assembled by OpenSim with clamps: ~20 ms each
 def test_nudge_inward_when_opensim_moves_a_range_end(rajagopal_like, monkeypatch) -> None:
     # With clamps and OpenSim's assembler (how poses were set before, and still for models
     # with constraints other than couplers) the ankle's lower limit cannot be reached: the
