@@ -4,6 +4,11 @@ Targets (issue 3): lengths + moment arms of 14 muscles at one pose ≤ 5 µs (nu
 warm-up); fitting 14 muscles ≤ 30 s on the 2-core machine. Run:
 ``python benchmarks/bench_geometry.py`` (``make bench``). The fit is skipped when OpenSim or the
 shared gait2392 model is missing.
+
+``--defaults-fit`` adds issue 17's measurement (minutes): the 14 muscles fitted with every
+default (all crossed coordinates at the model's ranges, refined to 0.1 mm / 0.5 mm), then
+checked against OpenSim on 500 random poses (seed 0): per muscle the length, geometric and
+effective moment-arm max and RMS errors and the worst coordinate.
 """
 
 from __future__ import annotations
@@ -125,7 +130,43 @@ def main() -> int:
         f"max {max(fits):.2f} s of 3 (target ≤ 30 s: "
         f"{'met' if max(fits) <= 30 else 'MISSED'})"
     )
+    if "--defaults-fit" in sys.argv:
+        defaults_fit()
     return 0
+
+
+def defaults_fit() -> None:
+    """Issue 17: the 14 muscles with every default, checked on 500 random poses."""
+    from nmbc.geometry.check import check_geometry
+    from nmbc.geometry.fit import fit
+
+    t0 = time.perf_counter()
+    res = fit(GAIT2392, MUSCLES_14)
+    t_fit = time.perf_counter() - t0
+    geo = res.geometry
+    print(
+        f"fit 14 muscles with the defaults (model ranges, all crossed coordinates, tolerance "
+        f"0.1/0.5 mm): {t_fit:.0f} s, {geo.fit_info['opensim_poses']} OpenSim poses, "
+        f"{geo.fit_info['refinement_rounds']} refinement rounds, misses: "
+        f"{[m.message() for m in res.misses] or 'none'}"
+    )
+    t0 = time.perf_counter()
+    rep = check_geometry(GAIT2392, geo, n_poses=500, seed=0)
+    print(f"check on 500 random poses (seed 0), {time.perf_counter() - t0:.0f} s; mm:")
+    print("muscle       length max/rms   geometric max/rms   effective max/rms   worst")
+    for m, c in rep.per_muscle.items():
+        print(
+            f"{m:12s} {c.max_length_error_mm:7.4f}/{c.rms_length_error_mm:.4f}"
+            f"   {c.max_moment_arm_error_mm:7.3f}/{c.rms_moment_arm_error_mm:.3f}"
+            f"     {c.max_effective_moment_arm_error_mm:7.3f}/"
+            f"{c.rms_effective_moment_arm_error_mm:.3f}     {c.worst_moment_arm_coordinate}"
+        )
+    met = rep.max_length_error_mm <= 0.1 and rep.max_moment_arm_error_mm <= 0.5
+    print(
+        f"all: length {rep.max_length_error_mm:.4f} mm, geometric {rep.max_moment_arm_error_mm:.3f}"
+        f" mm, effective {rep.max_effective_moment_arm_error_mm:.3f} mm (target 0.1 / 0.5 mm: "
+        f"{'met' if met else 'MISSED'})"
+    )
 
 
 if __name__ == "__main__":

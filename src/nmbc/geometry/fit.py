@@ -636,7 +636,8 @@ class _GroupFit:
         self.max_refinements = max_refinements
         self.max_poses = max_poses
         self.report = report
-        self.label = f"{', '.join(members)} over {', '.join(coords)}"
+        shown = ", ".join(members[:3]) + (f" +{len(members) - 3}" if len(members) > 3 else "")
+        self.label = f"{shown} over {', '.join(coords)}"
         held = {k: v for k, v in defaults.items() if k not in coords}
         self.setter = PoseSetter(model, state, list(coords), held)
         self.handles = [model.getMuscles().get(m) for m in members]
