@@ -6,8 +6,9 @@ its frames (``ik.sto``), the geometry's coordinates taken from it. Other coordin
 where the fit held them. OpenSim's values (:mod:`nmbc.geometry.reference`) are
 ``Muscle.getLength``, the **geometric** moment arm −dL/dq (central differences of OpenSim's
 lengths on assembled poses: what the spline represents) and the **effective** moment arm
-``Muscle.computeMomentArm``, for every muscle and every coordinate of the geometry (a muscle's
-moment arm about a coordinate it does not cross must be 0, which the spline returns). Both
+``Muscle.computeMomentArm``; the geometric one for every muscle and every coordinate of the
+geometry (a muscle's moment arm about a coordinate it does not cross must be 0, which the
+spline returns), the effective one where the muscle's spline has an axis. Both
 errors are reported, with OpenSim's own effective − geometric difference, so that a large
 effective error the geometric one does not show is recognised as OpenSim's (constraints, moving
 points: opensim-core #3805, #344), not the spline's.
@@ -68,7 +69,9 @@ class MuscleCheck:
     """Errors of one muscle against OpenSim (mm).
 
     ``max/rms_moment_arm_error_mm`` are against the geometric moment arm (the spline's own
-    error); ``max/rms_effective_moment_arm_error_mm`` against ``computeMomentArm``.
+    error; the max over every coordinate, the RMS over the poses and the coordinates the
+    muscle's spline depends on); ``max/rms_effective_moment_arm_error_mm`` against
+    ``computeMomentArm`` (the coordinates the spline depends on).
     """
 
     max_length_error_mm: float
@@ -276,15 +279,20 @@ def check_geometry(
         for k, s in enumerate(geometry.splines)
         for a in s.axes
     }
+    # computeMomentArm only where the spline has an axis (elsewhere the geometric difference
+    # already shows a moment arm the spline lacks): a solve per pair is the check's main cost.
+    crossed = np.zeros((len(handles), len(names)), dtype=bool)
+    for k, j in breaks:
+        crossed[k, j] = True
 
     def one(q: np.ndarray, stage: str, source: str, out_of_range: int) -> CheckReport:
         report(stage, 0, len(q))
         ref = opensim_reference(
             setter, handles, q, franges, steps, breaks, effective=effective,
-            progress=lambda i, t: report(stage, i, t),
+            effective_pairs=crossed, progress=lambda i, t: report(stage, i, t),
         )  # fmt: skip
         if not np.all(np.isfinite(ref.lengths)) or (
-            ref.effective is not None and not np.all(np.isfinite(ref.effective))
+            ref.effective is not None and not np.all(np.isfinite(ref.effective[:, crossed]))
         ):
             raise DataError("OpenSim returned non-finite lengths or moment arms", path)
         return _report(geometry, q, ref, use, n_poses=len(q), seed=seed, source=source,
@@ -340,8 +348,12 @@ def _report(
             d_max = _stats(diff[:, k, j])[0] if diff is not None else math.nan
             coords[c] = CoordinateCheck(g_max, g_rms, e_max, e_rms, d_max)
         lmax, lrms = _stats(dl[:, k])
-        gmax, grms = _stats(dr[:, k, :].ravel())
-        emax, erms = _stats(de[:, k, :].ravel()) if de is not None else (math.nan, math.nan)
+        # Max over every coordinate (OpenSim may see a moment arm the spline lacks); RMS over
+        # the coordinates the muscle's spline depends on (zeros elsewhere would dilute it).
+        own = [names.index(c) for c in geometry.splines[k].coordinates]
+        gmax = _stats(dr[:, k, :].ravel())[0]
+        grms = _stats(dr[:, k, own].ravel())[1]
+        emax, erms = _stats(de[:, k, own].ravel()) if de is not None else (math.nan, math.nan)
         per[m] = MuscleCheck(
             max_length_error_mm=lmax,
             rms_length_error_mm=lrms,

@@ -40,7 +40,8 @@ class Reference:
     geometric
         ``(n, m, d)`` geometric moment arms −dL/dq, m (NaN where no difference could be taken).
     effective
-        ``(n, m, d)`` ``computeMomentArm``, m, or None if not requested.
+        ``(n, m, d)`` ``computeMomentArm``, m (NaN for pairs not asked for), or None if not
+        requested.
     """
 
     lengths: np.ndarray
@@ -57,6 +58,7 @@ def opensim_reference(
     breaks: Mapping[tuple[int, int], Sequence[float]] | None = None,
     *,
     effective: bool = False,
+    effective_pairs: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Reference:
     """Lengths and moment arms from OpenSim at ``poses``.
@@ -78,6 +80,8 @@ def opensim_reference(
         differences are never taken across them.
     effective
         Also call ``computeMomentArm`` (slower: one solve per muscle and coordinate).
+    effective_pairs
+        ``(m, d)`` bool: only for these muscle–coordinate pairs (the others are NaN).
     progress
         ``progress(done, total)`` in poses.
     """
@@ -88,16 +92,20 @@ def opensim_reference(
     m = len(handles)
     lengths = np.empty((n, m))
     geometric = np.full((n, m, d), np.nan)
-    eff = np.empty((n, m, d)) if effective else None
+    eff = np.full((n, m, d), np.nan) if effective else None
+    pairs = (
+        [(k, j) for k in range(m) for j in range(d)]
+        if effective_pairs is None
+        else [(int(k), int(j)) for k, j in np.argwhere(effective_pairs)]
+    )
     brk = {k: np.asarray(v, dtype=float) for k, v in breaks.items() if len(v)}
     for i in range(n):
         p = np.array(poses[i], dtype=float)
         setter.set(p)
         lengths[i] = [h.getLength(state) for h in handles]
         if eff is not None:
-            for k, h in enumerate(handles):
-                for j, c in enumerate(coords):
-                    eff[i, k, j] = h.computeMomentArm(state, c)
+            for k, j in pairs:
+                eff[i, k, j] = handles[k].computeMomentArm(state, coords[j])
         for j in range(d):
             lo, hi = ranges[j]
             hstep = steps[j]
