@@ -234,7 +234,13 @@ def register(app: typer.Typer) -> None:
     )
     app.add_typer(geo_app, name="geometry")
 
-    @geo_app.command("fit")
+    @geo_app.command(
+        "fit",
+        help="Fit one tensor-product cubic B-spline per muscle to OpenSim's muscle-tendon "
+        "lengths, to a tolerance checked on held-out poses. Exits with code 3 if a muscle "
+        "cannot meet it (the file is written anyway, with the errors reached; the message "
+        "names the muscle, coordinate, pose region and why).",
+    )
     def fit(
         model: Path = typer.Argument(..., help="OpenSim .osim model."),
         muscles: str = typer.Option(..., "--muscles", help="Comma-separated muscle names."),
@@ -285,13 +291,7 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
-        """Fit one tensor-product cubic B-spline per muscle to OpenSim's muscle-tendon lengths,
-        to a tolerance checked on held-out poses.
-
-        Exits with code 3 if a muscle cannot meet the tolerance (the file is written anyway,
-        with the errors reached; the message names the muscle, coordinate, pose region and
-        why).
-        """
+        """Fit splines to a tolerance (help text in the decorator)."""
         from nmbc.cli._progress import progress_bars
         from nmbc.geometry.fit import fit as fit_splines
 
@@ -365,7 +365,13 @@ def register(app: typer.Typer) -> None:
                 "or relax --tolerance"
             )
 
-    @geo_app.command("check")
+    @geo_app.command(
+        "check",
+        help="Compare lengths and moment arms with OpenSim at random poses inside the fitted "
+        "ranges (and at a trial's poses): per muscle and coordinate, the error against the "
+        "geometric moment arm −dL/dq (the spline's own) and against computeMomentArm (the "
+        "effective one).",
+    )
     def check(
         model: Path = typer.Argument(..., help="OpenSim .osim model the geometry was fitted to."),
         geometry: str = typer.Argument(
@@ -402,10 +408,7 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
         as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     ) -> None:
-        """Compare lengths and moment arms with OpenSim at random poses inside the fitted ranges
-        (and at a trial's poses): per muscle and coordinate, the error against the geometric
-        moment arm −dL/dq (the spline's own) and against computeMomentArm (the effective one).
-        """
+        """Check a geometry against OpenSim (help text in the decorator)."""
         from nmbc.cli._progress import progress_bars
         from nmbc.geometry import Geometry
         from nmbc.geometry.check import check_geometry

@@ -73,7 +73,11 @@ def register(app: typer.Typer) -> None:
     group = typer.Typer(help="Create, import and check subject files.", no_args_is_help=True)
     app.add_typer(group, name="subject")
 
-    @group.command("create")
+    @group.command(
+        "create",
+        help="Create a subject from an OpenSim model's muscle parameters (opensim extra), its "
+        "DOFs from the geometry. Arguments, geometry and DOFs are checked before OpenSim loads.",
+    )
     def create(
         osim: Path = typer.Option(
             ..., "--osim", help="OpenSim model (.osim) to take parameters from."
@@ -104,10 +108,7 @@ def register(app: typer.Typer) -> None:
         tendon: str = typer.Option("elastic", "--tendon", help="elastic or stiff."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
-        """Create a subject from an OpenSim model's muscle parameters (opensim extra).
-
-        The arguments, the geometry and the DOFs are checked before OpenSim is loaded.
-        """
+        """Create a subject file (help text in the decorator)."""
         from nmbc.cli._progress import progress_bars
         from nmbc.model.create import create_subject
         from nmbc.model.subject import load_subject, save_subject
