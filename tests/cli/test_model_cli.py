@@ -171,3 +171,21 @@ def test_failed_equilibria_are_reported_and_strict_fails(capsys, imported, walk3
     code, out, err = run(capsys, *args, "--output", str(tmp_path / "o2"), "--strict")
     assert code == 3
     assert "soleus_r" in err and "Traceback" not in err
+
+
+def test_import_ceinms_takes_a_shipped_geometry_name(capsys, lowerlimb_module, tmp_path) -> None:
+    """``--geometry gait2392_ceinms11_r`` resolves to the shipped file, as ``subject create``."""
+    from nmbc.geometry.packaged import packaged_geometries
+
+    xml = lowerlimb_module / "model" / "subjectCalibrated_ceinms.xml"
+    out = tmp_path / "cal.toml"
+    code, _, err = run(capsys, "subject", "import-ceinms", str(xml), "--geometry",
+                       "gait2392_ceinms11_r", "--output", str(out), "--json")  # fmt: skip
+    assert code == 0, err
+    code, text, err = run(capsys, "subject", "check", str(out), "--json")
+    assert code == 0, err
+    shipped = packaged_geometries()["gait2392_ceinms11_r"]
+    assert Path(json.loads(text)["geometry"]).resolve() == shipped.resolve()
+    code, _, err = run(capsys, "subject", "import-ceinms", str(xml), "--geometry", "no_such_geo",
+                       "--output", str(tmp_path / "x.toml"))  # fmt: skip
+    assert code == 2 and "gait2392_lowerleg" in err

@@ -240,8 +240,10 @@ def pretune(
 
     if n_points < 2:
         raise ConfigError(f"pre-tuning needs at least 2 angles per coordinate, got {n_points}")
-    gen, gen_state = load_model(unscaled)
-    per, _per_state = load_model(scaled)
+    # Unclamped copies: the grid reaches every coordinate's limits, where OpenSim's assembler
+    # would move a clamped value inward (docs/geometry.md).
+    gen, gen_state = load_model(unscaled, unclamp=True)
+    per, _per_state = load_model(scaled, unclamp=True)
     for m in muscles:
         for mdl, path in ((gen, unscaled), (per, scaled)):
             if not mdl.getMuscles().contains(m):

@@ -129,8 +129,11 @@ def register(app: typer.Typer) -> None:
     @group.command("import-ceinms")
     def import_ceinms(
         xml: Path = typer.Argument(..., help="CEINMS or CEINMS-RT subject file (.xml)."),
-        geometry: Path = typer.Option(
-            ..., "--geometry", help="nmbc geometry file for its muscles."
+        geometry: str = typer.Option(
+            ...,
+            "--geometry",
+            help="nmbc geometry file for its muscles, or the name of a shipped one "
+            "(nmbc geometry list).",
         ),
         output: Path = typer.Option(..., "--output", "-o", help="Subject file to write (.toml)."),
         tendon: str = typer.Option(
@@ -146,9 +149,11 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
         """Import a CEINMS subject (pennation in degrees → rad, channels, DoFs, strength groups)."""
+        from nmbc.geometry.packaged import resolve_geometry
         from nmbc.model.ceinms import import_ceinms_subject, read_ceinms_max_emg
         from nmbc.model.subject import load_subject, save_subject
 
+        geometry = resolve_geometry(geometry)
         if tendon not in ("elastic", "stiff"):
             raise ConfigError(f"--tendon must be elastic or stiff, got '{tendon}'")
         if mode not in ("ceinms-rt", "nmbc"):
