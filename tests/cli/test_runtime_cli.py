@@ -375,3 +375,93 @@ def test_kill_9_of_nmbc_run_loses_at_most_100_ms(walk36, walk36_subject, tmp_pat
     res = run("recording", "export", str(rec), "--output", str(tmp_path / "out"))
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "out" / "torque_biological.sto").is_file()
+
+
+def _replay_process(walk36, window: str = "0:8", tag: str | None = None):
+    """``nmbc replay`` of walk36 in another process (a user's bench); returns it and its
+    stream names."""
+    env = {"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin"}
+    tag = tag or uuid.uuid4().hex[:8]
+    emg, ang = f"e{tag}", f"a{tag}"
+    proc = subprocess.Popen(
+        [*NMBC, "replay", f"{walk36}@{window}", "--emg-name", emg, "--angle-name", ang],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+    return proc, emg, ang
+
+
+def _run_with_doubles(monkeypatch, capsys, tmp_path, emg, ang, *args: str):
+    """``nmbc run`` in this process with the test doubles as model and assistance (the
+    assistance has no limit of its own: the guard is what bounds the command); returns the
+    exit code, the JSON report (or None) and stderr."""
+    from nmbc.runtime import components
+    from runtime.doubles import FirstOrderModel, RatioAssistance
+
+    model = FirstOrderModel(
+        ("soleus_r", "tib_ant_r"),
+        ("ankle_angle_r",),
+        ("ankle_angle_r",),
+        weights=np.array([[-400.0, 50.0]]),
+        stiffness=np.array([[0.0]]),
+    )
+    seen: dict[str, object] = {}
+
+    def assistance(dofs, support_ratio, **kw):
+        seen.update(kw)
+        return RatioAssistance(dofs, support_ratio)
+
+    monkeypatch.setattr(components, "load_subject", lambda path: {"path": path})
+    monkeypatch.setattr(components, "build_model", lambda subject: model)
+    monkeypatch.setattr(components, "build_assistance", assistance)
+    subj = tmp_path / "s.toml"
+    subj.write_text("")
+    with pytest.raises(SystemExit) as ex:
+        main(
+            [
+                "run", str(subj), "--emg-stream", emg, "--angle-stream", ang,
+                "--outlet-prefix", f"t{uuid.uuid4().hex[:8]}", "--json",
+                "--resolve-timeout", "20", *args,
+            ]
+        )  # fmt: skip
+    out = capsys.readouterr()
+    report = json.loads(out.out) if out.out.strip() else None
+    return int(ex.value.code or 0), report, out.err, seen
+
+
+@pytest.mark.lsl
+@pytest.mark.usefixtures("lsl_ok")
+def test_safety_file_limit_is_not_overwritten_by_the_cli_defaults(
+    walk36, tmp_path, monkeypatch, capsys
+):
+    """Issue 15 #1: a safety file's ``limit_nm = 10`` and ``rate_limit_nm_s = 200`` bound the
+    command (the CLI's defaults 40 and 1000 used to overwrite them), and the report says where
+    each limit came from. Inputs from ``nmbc replay`` in another process."""
+    from nmbc.runtime.recording import read_recording
+
+    safety = tmp_path / "safety.toml"
+    safety.write_text("[safety]\nlimit_nm = 10.0\nrate_limit_nm_s = 200.0\nwatchdog_s = 0.5\n")
+    replay, emg, ang = _replay_process(walk36)
+    try:
+        code, report, err, seen = _run_with_doubles(
+            monkeypatch, capsys, tmp_path, emg, ang,
+            "--safety", str(safety), "--support-ratio", "1.0", "--limit", "40",
+            "--duration", "3", "--record", str(tmp_path / "rec"),
+        )  # fmt: skip
+    finally:
+        replay.kill()
+        replay.wait()
+    assert code == 0, err
+    rec = read_recording(tmp_path / "rec")
+    c = rec["command"].values[:, 0]
+    bio = rec["torque_biological"].values[:, 0]
+    assert np.min(bio) < -20.0  # the support asked for would exceed the limit
+    assert np.max(np.abs(c)) <= 10.0
+    assert np.max(np.abs(c)) == pytest.approx(10.0)  # and the limit was reached
+    assert np.max(np.abs(np.diff(c))) <= 0.2 + 1e-12  # 200 N·m/s at 1 kHz
+    assert report["safety"]["limit_nm"]["value"] == 10.0
+    assert report["safety"]["limit_nm"]["from"] == "file"
+    assert "--limit 40 is less restrictive" in report["safety"]["limit_nm"]["note"]
+    assert report["safety"]["rate_limit_nm_s"] == {"value": 200.0, "from": "file"}
+    assert seen["limit"] == 10.0 and seen["rate_limit"] == 200.0  # the assistance's too

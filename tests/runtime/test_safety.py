@@ -130,3 +130,89 @@ def test_operator_trip():
     m = SafetyMonitor()
     m.trip(1.0, FaultCause.OPERATOR, "operator", "stop button")
     assert m.tripped and m.reset(1.1)[0]
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("rate_limit_nm_s = inf\n", "rate_limit_nm_s"),
+        ("rate_limit_nm_s = 1e9\n", "rate_limit_nm_s"),
+        ("estimate_jump_nm = inf\n", "estimate_jump_nm"),
+        ("watchdog_s = 1e9\n", "watchdog_s"),
+        ("limit_nm = nan\n", "limit_nm"),
+        ("emg_full_scale = inf\n", "emg_full_scale"),
+        ("saturation_s = inf\n", "saturation_s"),
+        ("flat_s = 1e12\n", "flat_s"),
+        ("max_excitation = inf\n", "max_excitation"),
+        ("max_dropped_samples = 1000000000\n", "max_dropped_samples"),
+        ("flat_tolerance = inf\n", "flat_tolerance"),
+        ("[angle_ranges_deg]\nankle_angle = [-1e9, 1e9]\n", "angle_ranges_deg"),
+    ],
+)
+def test_no_safety_check_can_be_switched_off_from_a_file(tmp_path, text, field):
+    """Every setting has finite bounds: an infinite rate limit or watchdog is refused."""
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=field) as e:
+        load_safety_config(p)
+    assert str(p) in str(e.value)
+
+
+def test_effective_limits_are_the_most_restrictive_of_file_and_options(tmp_path):
+    from nmbc.runtime.safety import effective_safety_config
+
+    p = tmp_path / "s.toml"
+    p.write_text("[safety]\nlimit_nm = 10\n")
+    file_cfg = load_safety_config(p)
+    # The CLI's defaults (no option given) must not overwrite the file's value.
+    cfg, src = effective_safety_config(file_cfg, file=str(p))
+    assert cfg.limit_nm == 10.0 and src["limit_nm"].source == "file"
+    assert cfg.rate_limit_nm_s == 1000.0 and src["rate_limit_nm_s"].source == "default"
+    # A looser option does not loosen the file, and the report says why.
+    cfg, src = effective_safety_config(file_cfg, file=str(p), limit_nm=40.0, rate_limit_nm_s=500)
+    assert cfg.limit_nm == 10.0 and "--limit 40 is less restrictive" in src["limit_nm"].overruled
+    assert cfg.rate_limit_nm_s == 500.0 and src["rate_limit_nm_s"].source == "--rate-limit"
+    # A tighter option tightens it.
+    cfg, src = effective_safety_config(file_cfg, file=str(p), limit_nm=5.0)
+    assert cfg.limit_nm == 5.0 and src["limit_nm"].source == "--limit"
+    # Without a file the option replaces the default, and the result is validated.
+    cfg, _ = effective_safety_config(SafetyConfig(), limit_nm=60.0)
+    assert cfg.limit_nm == 60.0
+    for kw, name in (
+        ({"rate_limit_nm_s": math.inf}, "--rate-limit"),
+        ({"limit_nm": 150}, "--limit"),
+    ):
+        with pytest.raises(ConfigError, match=name):
+            effective_safety_config(SafetyConfig(), **kw)
+
+
+def test_loop_validates_settings_that_skipped_validation():
+    """``model_copy(update=...)`` skips pydantic; the loop validates what it is given."""
+    from nmbc.runtime import LoopConfig, RealtimeLoop
+
+    from .doubles import (
+        ANGLE_NAMES,
+        DOF_NAMES,
+        EMG_NAMES,
+        FakeClock,
+        PassThrough,
+        RatioAssistance,
+        ScriptedSource,
+        default_model,
+        synthetic_gait,
+    )
+
+    clock = FakeClock()
+    t, e, a = synthetic_gait(clock.t, 0.1)
+    bad = SafetyConfig().model_copy(update={"rate_limit_nm_s": math.inf, "limit_nm": 400.0})
+    with pytest.raises(ConfigError, match="safety settings: limit_nm"):
+        RealtimeLoop(
+            emg_source=ScriptedSource("e", EMG_NAMES, 100.0, t, e, clock),
+            angle_source=ScriptedSource("a", ANGLE_NAMES, 100.0, t, a, clock),
+            emg_stage=PassThrough(EMG_NAMES),
+            model=default_model(),
+            assistance=RatioAssistance(DOF_NAMES),
+            clock=clock,
+            config=LoopConfig(),
+            safety=bad,
+        )

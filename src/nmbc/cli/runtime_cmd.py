@@ -118,8 +118,18 @@ def run_command(
         "--support-ratio",
         help="Assistance = ratio × biological torque (0..1). 0 (default) commands zero: a dry run.",
     ),
-    limit: float = typer.Option(40.0, "--limit", help="|command| bound in N·m (≤ 100)."),
-    rate_limit: float = typer.Option(1000.0, "--rate-limit", help="|d command/dt| bound, N·m/s."),
+    limit: float | None = typer.Option(
+        None,
+        "--limit",
+        help="|command| bound in N·m (≤ 100; default 40, or the --safety file's limit_nm; with "
+        "both, the smaller is used).",
+    ),
+    rate_limit: float | None = typer.Option(
+        None,
+        "--rate-limit",
+        help="|d command/dt| bound, N·m/s (≤ 10000; default 1000, or the --safety file's "
+        "rate_limit_nm_s; with both, the smaller is used).",
+    ),
     record: Path | None = typer.Option(
         None, "--record", help="Record everything into this new folder."
     ),
@@ -196,14 +206,15 @@ def run_command(
     from nmbc.runtime.loop import LoopConfig, RealtimeLoop
     from nmbc.runtime.lsl import open_sink, open_source
     from nmbc.runtime.recording import RecordingWriter
-    from nmbc.runtime.safety import SafetyConfig, load_safety_config
+    from nmbc.runtime.safety import SafetyConfig, effective_safety_config, load_safety_config
 
     _check_range(support_ratio, 0.0, 1.0, "--support-ratio")
     if command_path not in ("auto", "compiled", "python"):
         raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
-    _check_range(limit, 1e-9, 100.0, "--limit", " N·m")
+    if limit is not None:
+        _check_range(limit, 1e-9, 100.0, "--limit", " N·m")
     _check_range(rate, 1.0, 10000.0, "--rate", " Hz")
-    if not (math.isfinite(rate_limit) and rate_limit > 0):
+    if rate_limit is not None and not (math.isfinite(rate_limit) and rate_limit > 0):
         raise ConfigError(f"--rate-limit must be a positive number of N·m/s, got {rate_limit:g}")
     if not (math.isfinite(model_rate) and 0 <= model_rate <= rate):
         raise ConfigError(
@@ -223,7 +234,21 @@ def run_command(
     emg_rename = _parse_map(emg_map, "--emg-map")
     angle_rename = _parse_map(angle_map, "--angle-map")
     base = load_safety_config(safety_file) if safety_file else SafetyConfig()
-    safety = base.model_copy(update={"limit_nm": limit, "rate_limit_nm_s": rate_limit})
+    # The most restrictive of the file and the options (docs/runtime.md, *Safety*), validated.
+    safety, safety_from = effective_safety_config(
+        base,
+        file=str(safety_file) if safety_file else None,
+        limit_nm=limit,
+        rate_limit_nm_s=rate_limit,
+    )
+    limit, rate_limit = safety.limit_nm, safety.rate_limit_nm_s
+    safety_report = {
+        k: {"value": v.value, "from": v.source, **({"note": v.overruled} if v.overruled else {})}
+        for k, v in safety_from.items()
+    }
+    for key, src in safety_from.items():
+        if src.overruled:
+            log.warning("%s = %g from %s (%s)", key, src.value, src.source, src.overruled)
     period = 1.0 / rate
 
     # The stages first: without them there is nothing to run (and no stand-in).
@@ -300,6 +325,7 @@ def run_command(
                 "rate_hz": rate,
                 "model_rate_hz": model_rate or None,
                 "safety": safety.model_dump(),
+                "safety_from": safety_report,
                 "argv": sys.argv,
             },
         )
@@ -336,10 +362,19 @@ def run_command(
             log.info("loop thread: %s", done)
         report = _run_with_status(loop, duration, dofs, support_ratio, live=not json_out)
     report.extra["priority"] = ", ".join(granted) or "normal"
+    report.extra["safety"] = safety_report
     if json_out:
         print_json(report.to_dict())
     else:
         _print_report(report)
+        console.print(
+            "limits: "
+            + ", ".join(
+                f"{key} {v['value']:g} ({v['from']}{'; ' + v['note'] if 'note' in v else ''})"
+                for key, v in safety_report.items()
+            ),
+            highlight=False,
+        )
         if report.missed_fraction > 0.01 and not any("FIFO" in g for g in granted):
             console.print(
                 "[yellow]more than 1 % of deadlines missed[/] at normal priority: on a busy "

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from nmbc.errors import ConfigError
 from nmbc.runtime import _kernels
@@ -284,6 +285,21 @@ class LoopReport:
         }
 
 
+def _validated(safety: SafetyConfig | None) -> SafetyConfig:
+    """The settings validated again: ``model_copy(update=...)`` skips pydantic's checks, and a
+    limit or threshold out of its bounds must not reach the guard that way."""
+    if safety is None:
+        return SafetyConfig()
+    try:
+        return SafetyConfig.model_validate(safety.model_dump())
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(x) for x in first["loc"])
+        raise ConfigError(
+            f"safety settings: {loc}: {first['msg']} (got {first.get('input')!r})"
+        ) from None
+
+
 def _index(wanted: tuple[str, ...], have: tuple[str, ...], what: str, where: str) -> np.ndarray:
     missing = [w for w in wanted if w not in have]
     if missing:
@@ -347,7 +363,7 @@ class RealtimeLoop:
         self.assistance = assistance
         self.clock: Clock = clock or MonotonicClock()
         self.config = config or LoopConfig()
-        self.safety_config = safety or SafetyConfig()
+        self.safety_config = _validated(safety)
         self.biological_sink = biological_sink
         self.command_sink = command_sink
         self.actuator = actuator
