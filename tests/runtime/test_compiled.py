@@ -19,7 +19,7 @@ from nmbc.errors import ConfigError
 from nmbc.io.trial import load_trial
 from nmbc.runtime import FaultCause, LoopConfig, RealtimeLoop
 from nmbc.runtime import _command as cmdk
-from nmbc.runtime.recording import read_recording
+from nmbc.runtime.recording import RecordingWriter, read_recording
 from nmbc.runtime.safety import CommandGuard
 
 from .doubles import (
@@ -226,3 +226,51 @@ def test_compiled_run_over_lsl_follows_the_estimate_and_latches_a_nan(walk36, tm
     # After the fault: ramped to zero within limit / rate + a few ms, and zero from then on.
     after = cmd.clock > t_nan + 40.0 / 1000.0 + 0.01
     assert after.sum() > 100 and np.all(c[after] == 0.0)
+
+
+def test_compiled_reset_after_an_assistance_fault_holds(tmp_path):
+    """Issue 15 #4: on the compiled path, the first reset after a fault the assistance
+    latched (its input went stale) must hold: the fault code the kernel reported was read
+    again in the same turn as the reset and re-latched the command at the reset's time.
+
+    Real clock, scripted inputs on it: the joint angles stop for 100 ms (longer than the
+    assistance's 30 ms input age, shorter than the safety watchdog), then come back; a reset
+    is asked for 0.3 s later."""
+    import threading
+    import time
+
+    from nmbc.runtime import MonotonicClock, SafetyConfig
+
+    clock = MonotonicClock()
+    t, e, a = synthetic_gait(0.0, 2.5)
+    keep = ~((t >= 0.6) & (t < 0.7))  # the angle stream's pause
+    emg = ScriptedSource("emg", EMG_NAMES, 100.0, t.copy(), e, clock)
+    ang = ScriptedSource("ang", ANGLE_NAMES, 100.0, t[keep].copy(), a[keep], clock)
+    assistance = components.build_assistance(
+        DOF_NAMES, support_ratio=0.5, limit=40.0, rate_limit=1000.0, period=1e-3,
+        max_input_age=0.03,
+    )  # fmt: skip
+    loop = RealtimeLoop(
+        emg_source=emg,
+        angle_source=ang,
+        emg_stage=PassThrough(EMG_NAMES),
+        model=default_model(),
+        assistance=assistance,
+        clock=clock,
+        config=LoopConfig(command_path="compiled", discard_backlog=False),
+        safety=SafetyConfig(watchdog_s=0.3, max_dropped_samples=20),
+        recorder=RecordingWriter(tmp_path / "rec", {"support_ratio": 0.5}),
+    )
+    t0 = clock.now() + 0.1
+    emg.times += t0
+    ang.times += t0
+    threading.Timer(max(t0 + 1.0 - clock.now(), 0.0), loop.request_reset).start()
+    rep = loop.run(duration=t0 + 1.6 - time.monotonic())
+    causes = [(f.cause, f.detail) for f in rep.faults]
+    assert causes == [(FaultCause.ASSISTANCE, "ankle_angle_r: STALE_INPUT")], causes
+    assert rep.faults[0].time == pytest.approx(t0 + 0.6 + 0.03, abs=0.03)
+    assert rep.resets == 1
+    assert not rep.tripped_at_end  # the reset held
+    cmd = read_recording(tmp_path / "rec")["command"]
+    after = (cmd.clock > t0 + 1.1) & (cmd.clock < t0 + 1.5)
+    assert after.sum() > 200 and np.all(cmd.values[after, 0] != 0.0)  # assisting again

@@ -1407,7 +1407,10 @@ class RealtimeLoop:
                             fault_reported = False
                     if not stop_flagged:
                         self.safety.watchdog(now)
-                    code = int(i_[cmdk.I_FAULT])
+                    # While a reset waits for the kernel, I_FAULT still holds the fault it
+                    # clears: read now, it would re-latch the command at the reset's time.
+                    # The kernel clears I_FAULT before I_RESET (x86-64 keeps that order).
+                    code = int(i_[cmdk.I_FAULT]) if i_[cmdk.I_RESET] == 0 else 0
                     if code and not fault_reported:
                         side, kind = divmod(code, 16)
                         self.safety.trip(
