@@ -127,6 +127,10 @@ class LoopConfig:
         While the command thread spins before a deadline it runs the model's step on the
         last frame, uncommitted, this often (0: never): a step whose code and data were last
         used a frame (10 ms) before took 3-8 times as long on the shared VM.
+    linger_s
+        When the run ends, the command outlet keeps publishing (the ramp to zero, then zeros)
+        this long before the outlets close, so that subscribers receive the zero (liblsl drops
+        what it has not sent when an outlet is destroyed).
     """
 
     rate_hz: float = 1000.0
@@ -143,8 +147,11 @@ class LoopConfig:
     compiled_spin_s: float = 500e-6
     compiled_model: bool = True
     compiled_model_warm_s: float = 50e-6
+    linger_s: float = 0.2
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.linger_s) and 0.0 <= self.linger_s <= 5.0):
+            raise ConfigError(f"linger_s must be between 0 and 5 s, got {self.linger_s}")
         if not (math.isfinite(self.compiled_model_warm_s) and self.compiled_model_warm_s >= 0):
             raise ConfigError(
                 f"compiled_model_warm_s must be a number >= 0, got {self.compiled_model_warm_s}"
@@ -1510,11 +1517,44 @@ class RealtimeLoop:
         self.safety.restart(self.clock.now(), forget_time_stamps=discarded > 0)
         return discarded
 
+    def _linger(self) -> None:
+        """Keep publishing the command, ramping on to zero, then zeros, for ``linger_s`` (and
+        until it is zero) before the outlets close.
+
+        liblsl sends samples from a queue of its own: an outlet destroyed right after its last
+        push drops what is still queued, and subscribers were left with the ramp's last values
+        (−16, −23, −3.9 N·m) instead of zero. liblsl cannot say when its queue is empty; a
+        subscriber that is connected receives the zeros within milliseconds, and 200 ms of them
+        leave it far more than that. The samples are recorded as they are published.
+        """
+        sink = self.command_sink
+        if sink is None:
+            return
+        clock = self.clock
+        t_next = clock.now()
+        end = t_next + self.config.linger_s
+        # The guard reaches zero within limit / rate_limit (100 s at worst): wait no longer.
+        give_up = end + self.safety_config.limit_nm / self.safety_config.rate_limit_nm_s
+        rec = self._rec.get("command")
+        while True:
+            cmd = self.guard.step(self._zero_target, zero=True)
+            t_pub = clock.now()
+            try:
+                sink.push(cmd, t_pub)
+            except Exception:  # a broken outlet must not hide the report
+                log.exception("publishing the final zero command failed")
+                return
+            if rec is not None:
+                rec.append(t_pub, t_pub, cmd)
+            if (t_pub >= end and self.guard.at_zero) or t_pub >= give_up:
+                return
+            t_next += self.period
+            clock.sleep_until(t_next)
+
     def _close(self) -> None:
-        # A last zero command, then release everything; errors here must not hide the report.
-        if self.command_sink is not None and self.guard.at_zero:
-            with contextlib.suppress(Exception):
-                self.command_sink.push(self.guard.command, self.clock.now())
+        # Zeros for a while (see _linger), then release everything; errors here must not hide
+        # the report.
+        self._linger()
         for obj in (
             self.command_sink,
             self.biological_sink,
