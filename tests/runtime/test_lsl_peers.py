@@ -13,7 +13,7 @@ import threading
 import numpy as np
 import pytest
 
-from nmbc.runtime import FaultCause, LoopConfig, MonotonicClock, RealtimeLoop, SafetyConfig
+from nmbc.runtime import LoopConfig, MonotonicClock, RealtimeLoop, SafetyConfig
 from nmbc.runtime.lsl import open_sink
 
 from . import lsl_peers
