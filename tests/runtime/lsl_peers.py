@@ -9,9 +9,9 @@ tests start it with :func:`start` and talk to it through its stdout (one JSON li
     ``--timeout`` s) and prints ``{"n": ..., "values": [[...], ...], "lost": bool}``.
 ``publish NAME``
     An outlet (``--source-id``, ``--type``, ``--labels a,b,...``, ``--rate`` declared,
-    ``--push-rate`` actually pushed, ``--units``, ``--processing``) pushing one sample per
-    period for ``--duration`` s; ``--values a=1,b=2`` gives each label's level (default: its
-    position + 1), so that a reader can tell a channel by its data. Prints
+    ``--push-rate`` actually pushed, ``--units``, ``--processing``, ``--format``) pushing one
+    sample per period for ``--duration`` s; ``--values a=1,b=2`` gives each label's level
+    (default: its position + 1), so that a reader can tell a channel by its data. Prints
     ``{"ready": true}`` once the outlet exists and ``{"sent": n}`` at the end.
 """
 
@@ -71,6 +71,19 @@ def publish(args) -> None:
         source_id=args.source_id,
         extra=extra,
     )
+    if args.format != "double64":
+        # make_stream_info makes double streams; the same description in another format
+        fmt = getattr(lsl, f"cf_{args.format}")
+        typed = lsl.StreamInfo(
+            args.name, args.type, len(labels), args.rate, fmt, args.source_id or ""
+        )
+        typed.desc().append_child("channels")
+        node = typed.desc().child("channels")
+        for lab in labels:
+            ch = node.append_child("channel")
+            ch.append_child_value("label", lab)
+            ch.append_child_value("unit", units if isinstance(units, str) else "")
+        info = typed
     out = lsl.StreamOutlet(info)
     _say(ready=True, uid=info.uid())
     level = dict(item.split("=") for item in args.values.split(",")) if args.values else {}
@@ -89,7 +102,10 @@ def publish(args) -> None:
         if delay > 0:
             time.sleep(delay)
         ripple = 1e-3 * ((n % 7) - 3)
-        out.push_sample([v + ripple for v in levels], t)
+        row = [v + ripple for v in levels]
+        if args.format.startswith("int"):
+            row = [round(v) + (n % 3) - 1 for v in levels]
+        out.push_sample(row, t)
         n += 1
     _say(sent=n)
     if args.linger:
@@ -142,6 +158,7 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=5.0)
     p.add_argument("--processing", default="")
     p.add_argument("--linger", type=float, default=0.0)
+    p.add_argument("--format", default="double64", help="double64, float32, int32, int16")
     args = ap.parse_args()
     {"subscribe": subscribe, "publish": publish}[args.cmd](args)
 

@@ -307,6 +307,11 @@ def _validated(safety: SafetyConfig | None) -> SafetyConfig:
         ) from None
 
 
+def _events_of(source: Any) -> list[Any]:
+    events = getattr(source, "events", None)
+    return events if isinstance(events, list) else []
+
+
 def _index(wanted: tuple[str, ...], have: tuple[str, ...], what: str, where: str) -> np.ndarray:
     missing = [w for w in wanted if w not in have]
     if missing:
@@ -421,6 +426,10 @@ class RealtimeLoop:
             angle_source.nominal_rate,
             kind="angles",
         )
+        # Connection events of the sources (LslSource.events; doubles have none).
+        # (The sources' own lists: a source appends, the loop takes out.)
+        self._emg_events: list[Any] = _events_of(emg_source)
+        self._angle_events: list[Any] = _events_of(angle_source)
         self._rec: dict[str, StreamRecorder] = {}
         if recorder is not None:
             self._open_recording(recorder)
@@ -625,6 +634,8 @@ class RealtimeLoop:
         safety = self.safety
         # 1. EMG in, EMG stage.
         vals, ts = self.emg_source.pull()
+        if self._emg_events:
+            self._source_events(self.emg_source.name, self._emg_events, now)
         if ts.shape[0]:
             if "emg" in self._rec:
                 self._rec["emg"].append_chunk(ts, now, vals)
@@ -648,6 +659,8 @@ class RealtimeLoop:
                     self._exc_head = h
         # 2. Angles in.
         vals, ts = self.angle_source.pull()
+        if self._angle_events:
+            self._source_events(self.angle_source.name, self._angle_events, now)
         if ts.shape[0]:
             if "angles" in self._rec:
                 self._rec["angles"].append_chunk(ts, now, vals)
@@ -729,6 +742,18 @@ class RealtimeLoop:
                 self.actuator_sink.push(measured, t_pub)
             if "actuator" in self._rec:
                 self._rec["actuator"].append(t_pub, t_pub, measured)
+
+    def _source_events(self, name: str, events: list[Any], now: float) -> None:
+        """A source's connection events (``LslSource.events``) → faults: a reconnection lost
+        samples and may be another device; one refused leaves the stream silent."""
+        while events:
+            ev = events.pop(0)
+            cause = (
+                FaultCause.STREAM_RECONNECTED
+                if ev.kind == "reconnected"
+                else FaultCause.STREAM_CHANGED
+            )
+            self.safety.trip(now, cause, name, ev.detail)
 
     def _stage_failed(self, now: float, stage: str, err: Exception, sample_time: float | None):
         if stage not in self._stage_errors_logged:

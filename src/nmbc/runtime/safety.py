@@ -84,6 +84,9 @@ class FaultCause(StrEnum):
     ASSISTANCE = "assistance_fault"
     STAGE_ERROR = "stage_error"
     OPERATOR = "operator"
+    STREAM_RECONNECTED = "stream_reconnected"
+    STREAM_CHANGED = "stream_changed"
+    RATE_MISMATCH = "rate_mismatch"
 
 
 # Faults that describe a condition which can persist; a reset is refused while one is present.
