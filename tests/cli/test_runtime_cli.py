@@ -465,3 +465,125 @@ def test_safety_file_limit_is_not_overwritten_by_the_cli_defaults(
     assert "--limit 40 is less restrictive" in report["safety"]["limit_nm"]["note"]
     assert report["safety"]["rate_limit_nm_s"] == {"value": 200.0, "from": "file"}
     assert seen["limit"] == 10.0 and seen["rate_limit"] == 200.0  # the assistance's too
+
+
+@pytest.mark.lsl
+@pytest.mark.usefixtures("lsl_ok")
+def test_envelopes_without_a_processing_tag_are_not_filtered_as_raw(tmp_path, monkeypatch, capsys):
+    """Issue 15 #9: a 100 Hz EMG stream that does not say what it carries was taken for raw
+    EMG and band-passed at 100 Hz; raw EMG below 500 Hz is refused, naming the option that
+    says it carries envelopes. The publisher is another process."""
+    from runtime import lsl_peers
+
+    emg, ang = f"e{uuid.uuid4().hex[:8]}", f"a{uuid.uuid4().hex[:8]}"
+    pubs = [
+        lsl_peers.start("publish", emg, "--labels", "soleus_r,tib_ant_r", "--duration", "30"),
+        lsl_peers.start(
+            "publish", ang, "--type", "MoCap", "--labels", "ankle_angle_r", "--units", "rad",
+            "--duration", "30",
+        ),
+    ]  # fmt: skip
+    try:
+        code, _, err, _ = _run_with_doubles(
+            monkeypatch, capsys, tmp_path, emg, ang, "--duration", "1"
+        )
+        assert code == 2, err
+        assert len(err.strip().splitlines()) == 1
+        assert "500 Hz" in err and "--emg-input envelope" in err and emg in err
+        # said so, it runs
+        code, _, err, _ = _run_with_doubles(
+            monkeypatch, capsys, tmp_path, emg, ang, "--duration", "1", "--emg-input", "envelope"
+        )
+        assert code == 0, err
+    finally:
+        for p in pubs:
+            p.kill()
+
+
+@pytest.mark.lsl
+@pytest.mark.usefixtures("lsl_ok")
+def test_two_streams_with_one_name_are_told_apart_by_source_id(tmp_path, monkeypatch, capsys):
+    """Issue 15 #9: two amplifiers publishing under one name: the error says which option
+    picks one, and ``--emg-source-id`` does (the recorded EMG is that amplifier's)."""
+    from nmbc.runtime.recording import read_recording
+    from runtime import lsl_peers
+
+    emg, ang = f"e{uuid.uuid4().hex[:8]}", f"a{uuid.uuid4().hex[:8]}"
+    sid_a, sid_b = f"A{uuid.uuid4().hex[:6]}", f"B{uuid.uuid4().hex[:6]}"
+    env = ["--labels", "soleus_r,tib_ant_r", "--processing", "envelope", "--duration", "30"]
+    pubs = [
+        lsl_peers.start("publish", emg, "--source-id", sid_a, "--values", "soleus_r=0.1", *env),
+        lsl_peers.start("publish", emg, "--source-id", sid_b, "--values", "soleus_r=0.4", *env),
+        lsl_peers.start(
+            "publish", ang, "--type", "MoCap", "--labels", "ankle_angle_r", "--units", "rad",
+            "--duration", "30",
+        ),
+    ]  # fmt: skip
+    try:
+        code, _, err, _ = _run_with_doubles(
+            monkeypatch, capsys, tmp_path, emg, ang, "--duration", "1"
+        )
+        assert code == 2, err
+        assert "2 LSL stream" in err and "--emg-source-id" in err
+        assert sid_a in err and sid_b in err
+        code, _, err, _ = _run_with_doubles(
+            monkeypatch, capsys, tmp_path, emg, ang, "--duration", "1.5",
+            "--emg-source-id", sid_b, "--record", str(tmp_path / "rec"),
+        )  # fmt: skip
+        assert code == 0, err
+    finally:
+        for p in pubs:
+            p.kill()
+    soleus = read_recording(tmp_path / "rec")["emg"].values[:, 0]
+    assert soleus.size > 50
+    np.testing.assert_allclose(soleus, 0.4, atol=0.005)  # amplifier B's
+
+
+def test_sigusr1_before_the_loop_starts_does_not_kill_nmbc_run(tmp_path):
+    """Issue 15 #9: ``kill -USR1`` (a fault reset) sent while ``nmbc run`` is still setting up
+    (here: looking for a stream that is not there) killed it; it is ignored with a note, and
+    the run ends with its own error (exit 2)."""
+    import signal
+    import time
+
+    script = tmp_path / "drive.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(ROOT / 'tests')!r})\n"
+        "import numpy as np\n"
+        "from nmbc.runtime import components\n"
+        "from runtime.doubles import FirstOrderModel, RatioAssistance\n"
+        "m = FirstOrderModel(('soleus_r',), ('ankle_angle_r',), ('ankle_angle_r',),\n"
+        "                    np.array([[-1.0]]), np.array([[0.0]]))\n"
+        "components.load_subject = lambda path: {}\n"
+        "components.build_model = lambda subject: m\n"
+        "components.build_assistance = lambda dofs, support_ratio, **kw: RatioAssistance(dofs)\n"
+        "import nmbc.runtime.lsl as lsl\n"
+        "_open = lsl.open_source\n"
+        "def open_source(*a, **kw):\n"
+        "    print('opening a stream', file=sys.stderr, flush=True)\n"
+        "    return _open(*a, **kw)\n"
+        "lsl.open_source = open_source\n"
+        "from nmbc.cli.app import main\n"
+        "main(sys.argv[1:])\n"
+    )
+    subj = tmp_path / "s.toml"
+    subj.write_text("")
+    env = {"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin"}
+    args = ["run", str(subj), "--emg-stream", f"none-{uuid.uuid4().hex[:8]}"]
+    args += ["--angle-stream", "none", "--resolve-timeout", "4"]
+    p = subprocess.Popen(
+        [sys.executable, str(script), *args], stderr=subprocess.PIPE, text=True, env=env
+    )
+    lines = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = p.stderr.readline()
+        lines.append(line)
+        if "opening a stream" in line or not line:
+            break
+    time.sleep(0.2)
+    p.send_signal(signal.SIGUSR1)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2, "".join(lines) + err
+    assert "no LSL stream named" in err

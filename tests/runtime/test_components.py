@@ -65,6 +65,15 @@ def test_raw_emg_needs_a_rate_and_raw_settings():
         components.build_emg_stage(subject, ("a",), 1000.0, "raw")
 
 
+def test_raw_emg_below_500_hz_is_refused():
+    """Issue 15 #9: a 100 Hz stream of envelopes was band-passed as raw EMG."""
+    for rate in (100.0, 499.0):
+        with pytest.raises(ConfigError, match=r"needs at least 500 Hz.*--emg-input envelope"):
+            components.build_emg_stage(None, ("a",), rate, "raw")
+    stage = components.build_emg_stage(None, ("a",), 100.0, "envelope")
+    np.testing.assert_array_equal(stage.process(np.array([[0.25]])), [[0.25]])
+
+
 def test_assistance_adapter():
     pytest.importorskip("nmbc.control")
     a = components.build_assistance(

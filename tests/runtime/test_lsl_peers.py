@@ -257,3 +257,48 @@ def test_integer_and_single_precision_streams_are_read(fmt):
     np.testing.assert_allclose(rows[:, 0], 300.0, atol=1.0)
     np.testing.assert_allclose(rows[:, 1], -100.0, atol=1.0)
     assert np.unique(rows[:, 0]).size > 1  # the data, not a constant
+
+
+def test_a_stream_faster_than_it_declares_trips_rate_mismatch():
+    """Issue 15 #9: an EMG stream that declares 1000 Hz but delivers 2000 samples a second
+    (the raw-EMG filters would be designed for the wrong rate; its time stamps, 0.5 ms apart,
+    show no gap) trips ``rate_mismatch`` naming both rates; the angle stream, right, does not."""
+    from nmbc.runtime.lsl import open_source
+
+    emg_name, ang_name = unique("emg"), unique("ang")
+    ang_pub = lsl_peers.start(
+        "publish", ang_name, "--type", "MoCap", "--labels", "ankle_angle_r,knee_angle_r",
+        "--units", "rad", "--values", "ankle_angle_r=0.1,knee_angle_r=-0.5", "--rate", "100",
+        "--duration", "10",
+    )  # fmt: skip
+    emg_pub = lsl_peers.start(
+        "publish", emg_name, "--labels", "soleus_r,tib_ant_r", "--rate", "1000",
+        "--push-rate", "2000", "--values", "soleus_r=0.3,tib_ant_r=0.1", "--duration", "10",
+    )  # fmt: skip
+    try:
+        loop = RealtimeLoop(
+            emg_source=open_source(emg_name, stream_type="EMG", channel_names=EMG_NAMES),
+            angle_source=open_source(
+                ang_name, stream_type="MoCap", channel_names=ANGLE_NAMES, kind="angles"
+            ),
+            emg_stage=PassThrough(EMG_NAMES),
+            model=FirstOrderModel(
+                EMG_NAMES, ANGLE_NAMES, DOF_NAMES, np.array([[-100.0, 20.0]]), np.zeros((1, 2))
+            ),
+            assistance=RatioAssistance(DOF_NAMES, 0.3),
+            clock=MonotonicClock(),
+            config=LoopConfig(),
+            safety=SafetyConfig(watchdog_s=0.5),
+        )
+        rep = loop.run(duration=4.0)
+    finally:
+        for p in (emg_pub, ang_pub):
+            p.kill()
+    mismatch = [f for f in rep.faults if str(f.cause) == "rate_mismatch"]
+    assert [f.stream for f in mismatch] == [emg_name], rep.faults
+    assert "declares 1000 Hz" in mismatch[0].detail
+    measured = float(mismatch[0].detail.split("delivers ")[1].split(" ")[0])
+    assert 1700 < measured < 2300
+    assert not any(
+        str(f.cause) in ("dropped_samples", "timestamps_not_increasing") for f in rep.faults
+    )

@@ -113,6 +113,14 @@ def run_command(
         ..., "--angle-stream", help="Name of the LSL joint-angle stream."
     ),
     angle_type: str = typer.Option("MoCap", "--angle-type", help="LSL type of the angle stream."),
+    emg_source_id: str | None = typer.Option(
+        None, "--emg-source-id", help="Source id of the EMG stream, when several share its name."
+    ),
+    angle_source_id: str | None = typer.Option(
+        None,
+        "--angle-source-id",
+        help="Source id of the angle stream, when several share its name.",
+    ),
     support_ratio: float = typer.Option(
         0.0,
         "--support-ratio",
@@ -201,6 +209,60 @@ def run_command(
     --simulate-actuator, PREFIX_actuator. Ctrl-C or SIGTERM ramp the command to zero and
     close; r + Enter (or SIGUSR1) resets a latched fault once its cause is gone.
     """
+    options = dict(locals())
+    # A reset asked for (kill -USR1) before the loop runs has nothing to reset; SIGUSR1's
+    # default action would end the program. The loop installs its own handler while it runs.
+    previous_usr1 = _ignore_early_resets()
+    try:
+        _run(**options)
+    finally:
+        if previous_usr1 is not None:
+            signal.signal(signal.SIGUSR1, previous_usr1)
+
+
+def _ignore_early_resets() -> Any:
+    if not hasattr(signal, "SIGUSR1") or threading.current_thread() is not threading.main_thread():
+        return None
+
+    def early(signum: int, frame: object) -> None:
+        log.warning("fault reset asked for (SIGUSR1) before the loop runs: nothing to reset")
+
+    return signal.signal(signal.SIGUSR1, early)
+
+
+def _run(
+    *,
+    subject: Path,
+    emg_stream: str,
+    angle_stream: str,
+    angle_type: str,
+    emg_source_id: str | None,
+    angle_source_id: str | None,
+    support_ratio: float,
+    limit: float | None,
+    rate_limit: float | None,
+    record: Path | None,
+    exo_condition: str | None,
+    name: str | None,
+    duration: float | None,
+    simulate_actuator: bool,
+    actuator_config: Path | None,
+    assist: str | None,
+    model_rate: float,
+    rate: float,
+    emg_input: str,
+    emg_map: str | None,
+    angle_map: str | None,
+    angle_units: str,
+    safety_file: Path | None,
+    outlet_prefix: str,
+    realtime: bool,
+    cpu: int | None,
+    command_path: str,
+    resolve_timeout: float,
+    json_out: bool,
+) -> None:
+    """The body of ``nmbc run`` (see :func:`run_command`)."""
     from nmbc.runtime import components
     from nmbc.runtime.clock import MonotonicClock, realtime_priority
     from nmbc.runtime.loop import LoopConfig, RealtimeLoop
@@ -282,6 +344,7 @@ def run_command(
         else None
     )
 
+    log.info("resolving the EMG stream %s", emg_stream)
     emg = open_source(
         emg_stream,
         stream_type="EMG",
@@ -289,12 +352,19 @@ def run_command(
         mapping=emg_rename,
         kind="emg",
         timeout=resolve_timeout,
+        source_id=emg_source_id,
+        source_id_option="--emg-source-id",
     )
     kind = emg_input
     if kind == "auto":
-        kind = emg.description.extra.get("processing", "raw")
-        if kind not in ("raw", "envelope"):
-            kind = "raw"
+        tag = emg.description.extra.get("processing")
+        kind = tag if tag in ("raw", "envelope") else "raw"
+        if tag not in ("raw", "envelope") and not emg.nominal_rate >= 500.0:
+            raise ConfigError(
+                f"EMG stream '{emg_stream}' ({emg.nominal_rate:g} Hz) does not say whether it "
+                "carries raw EMG or envelopes (no desc/nmbc/processing), and raw EMG needs at "
+                "least 500 Hz: pass --emg-input envelope if it carries envelopes"
+            )
     stage = components.build_emg_stage(subj, emg.channel_names, emg.nominal_rate, kind)
     coords = tuple(dict.fromkeys([*model.coordinate_names, *(dofs if actuator else ())]))
     angles = open_source(
@@ -305,6 +375,8 @@ def run_command(
         kind="angles",
         angle_units=None if angle_units == "auto" else angle_units,
         timeout=resolve_timeout,
+        source_id=angle_source_id,
+        source_id_option="--angle-source-id",
     )
     bio_sink = open_sink(f"{outlet_prefix}_torque_biological", model.dof_names)
     cmd_sink = open_sink(f"{outlet_prefix}_command", dofs, nominal_rate=rate)

@@ -92,6 +92,11 @@ class EmgStreamStage:
         return self.stream.process(samples)
 
 
+#: Raw surface EMG sampled slower than this cannot hold its band (as nmbc.emg's
+#: ``RAW_MIN_RATE_HZ`` for files); 0 Hz (an irregular stream) cannot be filtered at all.
+RAW_EMG_MIN_RATE_HZ = 500.0
+
+
 def build_emg_stage(
     subject: Any, channel_names: Sequence[str], rate: float, input_kind: str
 ) -> PassThroughStage | EmgStreamStage:
@@ -106,7 +111,17 @@ def build_emg_stage(
     if input_kind != "raw":
         raise ConfigError(f"EMG input must be 'raw' or 'envelope', got {input_kind!r}")
     if not rate > 0:
-        raise ConfigError("raw EMG needs a stream with a nominal sampling rate")
+        raise ConfigError(
+            "raw EMG needs a stream with a nominal sampling rate (at least "
+            f"{RAW_EMG_MIN_RATE_HZ:g} Hz); an irregular stream carries envelopes: pass "
+            "--emg-input envelope"
+        )
+    if rate < RAW_EMG_MIN_RATE_HZ:
+        raise ConfigError(
+            f"raw EMG at {rate:g} Hz cannot hold its 20-450 Hz band (it needs at least "
+            f"{RAW_EMG_MIN_RATE_HZ:g} Hz); a stream this slow carries envelopes: pass "
+            "--emg-input envelope (or have it declare desc/nmbc/processing = envelope)"
+        )
     emg = _need("nmbc.emg", "the EMG input stage", 5)
     processing = _subject_processing(subject)
     settings = _attr(emg, "settings_from_dict", "EMG settings")(

@@ -147,10 +147,27 @@ def describe_stream(info) -> StreamDescription:
     )
 
 
+#: After the first stream of a name answers, how long to wait for others of the same name
+#: (s): a resolve returns as soon as one answers, and two amplifiers under one name were then
+#: told apart by which answered first. Outlets on a network answer within tens of ms.
+SAME_NAME_WAIT_S = 0.3
+
+
 def resolve_stream(
-    name: str, stream_type: str | None = None, *, source_id: str | None = None, timeout: float = 5.0
+    name: str,
+    stream_type: str | None = None,
+    *,
+    source_id: str | None = None,
+    timeout: float = 5.0,
+    source_id_option: str | None = None,
 ):
     """Find one LSL stream by name (and type, and source id); returns its ``StreamInfo``.
+
+    Parameters
+    ----------
+    source_id_option
+        The command-line option that gives the source id (for the message when several
+        streams match).
 
     Raises
     ------
@@ -159,6 +176,8 @@ def resolve_stream(
     """
     lsl = pylsl()
     found = lsl.resolve_byprop("name", name, 1, timeout)
+    if found:
+        found += lsl.resolve_byprop("name", name, len(found) + 1, SAME_NAME_WAIT_S)
     if stream_type:
         found = [s for s in found if s.type() == stream_type]
     if source_id:
@@ -173,8 +192,12 @@ def resolve_stream(
         seen = ", ".join(f"{s.name()} ({s.type()})" for s in visible[:12]) or "none"
         raise ConfigError(f"no {what} found within {timeout:g} s (visible streams: {seen})")
     if len(found) > 1:
-        ids = ", ".join(f"{s.source_id()}@{s.hostname()}" for s in found)
-        raise ConfigError(f"{len(found)} {what}s found ({ids}); give the source id to pick one")
+        ids = ", ".join(f"{s.source_id() or '(no source id)'}@{s.hostname()}" for s in found)
+        how = f" with {source_id_option} ID" if source_id_option else ""
+        raise ConfigError(
+            f"{len(found)} {what}s found (source id@host: {ids}); give the source id{how} "
+            "to pick one"
+        )
     return found[0]
 
 
@@ -585,9 +608,12 @@ def open_source(
     angle_units: str | None = None,
     source_id: str | None = None,
     timeout: float = 5.0,
+    source_id_option: str | None = None,
 ) -> LslSource:
     """Resolve a stream by name and type and open it as an :class:`LslSource`."""
-    info = resolve_stream(name, stream_type, source_id=source_id, timeout=timeout)
+    info = resolve_stream(
+        name, stream_type, source_id=source_id, timeout=timeout, source_id_option=source_id_option
+    )
     return LslSource(
         info,
         channel_names,

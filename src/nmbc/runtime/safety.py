@@ -98,6 +98,7 @@ _CONDITIONS = {
     FaultCause.EMG_SATURATED,
     FaultCause.EMG_DISCONNECTED,
     FaultCause.ESTIMATE_NONFINITE,
+    FaultCause.RATE_MISMATCH,
 }
 
 
@@ -188,6 +189,16 @@ class SafetyConfig(BaseModel):
     flat_s: float = Field(0.25, gt=0.0, le=10.0, description="a channel unchanged this long trips")
     flat_tolerance: float = Field(
         0.0, ge=0.0, le=1e9, description="change at or below this is no change"
+    )
+    # A stream's rate is measured by arrival over windows of this length: liblsl delivers in
+    # bursts, and time stamps cannot tell (a driver stamping chunks with the declared rate
+    # makes them agree with it whatever the real rate). 20 % catches a stream declared at half
+    # or twice its rate; a few % of burstiness over 2 s under load does not trip it.
+    rate_window_s: float = Field(
+        2.0, ge=0.5, le=60.0, description="window over which a stream's rate is measured, s"
+    )
+    rate_tolerance: float = Field(
+        0.2, gt=0.0, le=0.5, description="measured vs declared rate, relative difference"
     )
     # The EMG-driven model (CEINMS-RT's calibrated subject, walk36 at 100 Hz) steps by up to
     # 50 N·m between frames at a few instants; inverse dynamics by up to 12 N·m. 75 N·m catches
@@ -340,6 +351,8 @@ class _StreamState:
     aux: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     status: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
     n_active: int = 0  # channel conditions present now (angle range, saturation, flat)
+    rate_start: float = math.nan  # arrival time the current rate window started
+    rate_count: int = 0  # samples that arrived in it (after the one that started it)
 
     @property
     def last_time(self) -> float:
@@ -534,6 +547,8 @@ class SafetyMonitor:
         if n == 0:
             return np.ones(0, dtype=bool)
         cfg = self.config
+        if st.period > 0.0:
+            self._check_rate(st, n, now)
         st.last_receive = now
         st.n_samples += n
         if self._active:
@@ -562,6 +577,37 @@ class SafetyMonitor:
         if n_flagged or st.n_active or self._active:
             self._report(st, values, timestamps, flags, aux, status, now)
         return (flags & K.F_NONFINITE) == 0
+
+    def _check_rate(self, st: _StreamState, n: int, now: float) -> None:
+        """Samples by arrival over ``rate_window_s`` against the declared rate.
+
+        A window that holds a silence longer than the watchdog starts again (the silence is
+        a fault of its own); the chunk that starts a window is not counted in it.
+        """
+        cfg = self.config
+        start = st.rate_start
+        if start != start or now - st.last_receive > cfg.watchdog_s:
+            st.rate_start, st.rate_count = now, 0
+            return
+        st.rate_count += n
+        span = now - start
+        if span < cfg.rate_window_s:
+            return
+        declared = 1.0 / st.period
+        measured = st.rate_count / span
+        st.rate_start, st.rate_count = now, 0
+        if abs(measured / declared - 1.0) > cfg.rate_tolerance:
+            if (FaultCause.RATE_MISMATCH, st.name, None) not in self._active:
+                self.trip(
+                    now,
+                    FaultCause.RATE_MISMATCH,
+                    st.name,
+                    f"the stream declares {declared:g} Hz but delivers {measured:.0f} samples "
+                    f"per second (over {span:.1f} s): filters and checks designed for the "
+                    "declared rate are wrong; fix the stream's nominal rate",
+                )
+        elif self._active:
+            self._clear(FaultCause.RATE_MISMATCH, st.name)
 
     def _report(
         self,
@@ -782,6 +828,7 @@ class SafetyMonitor:
                 st.state[K.S_LAST_TIME] = np.nan
             if st.last_receive == st.last_receive:
                 st.last_receive = now
+            st.rate_start, st.rate_count = math.nan, 0  # dropped samples are not a rate
 
     def arm(self, now: float) -> None:
         """Start the watchdog for streams that have not sent anything yet (from ``now``)."""
