@@ -10,6 +10,7 @@ import sys
 import textwrap
 import time
 import tomllib
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from nmbc.errors import DataError
 from nmbc.io.sto import read_table
 from nmbc.runtime.recording import (
     MAGIC,
+    MAGIC_V1,
     RecordingWriter,
     export_recording,
     read_recording,
@@ -92,13 +94,13 @@ def test_damage_in_the_middle_is_an_error(tmp_path):
     header = len(data) - 200 * size
     data[header + 10 * size + 30] ^= 0xFF  # a value byte of record 10
     f.write_bytes(bytes(data))
-    assert read_stream(f).n_records == 200  # only the tail's checksums by default...
+    assert read_stream(f, verify_all=False).n_records == 200  # the tail's checksums only...
     with pytest.raises(DataError, match="record 10 is damaged"):
-        read_stream(f, verify_all=True)  # ...every checksum on request
+        read_stream(f)  # ...every checksum by default (issue 15 #6)
     data[header + 20 * size] ^= 0x01  # the sequence number of record 20
     f.write_bytes(bytes(data))
     with pytest.raises(DataError, match="record 20 has sequence number"):
-        read_stream(f)
+        read_stream(f, verify_all=False)
 
 
 def test_malformed_files(tmp_path):
@@ -112,12 +114,16 @@ def test_malformed_files(tmp_path):
     (bad / "x.rec").write_bytes(b"hello world, not a recording")
     with pytest.raises(DataError, match="bad magic"):
         read_recording(bad)
-    (bad / "x.rec").write_bytes(MAGIC + (100).to_bytes(4, "little") + b"{")
-    with pytest.raises(DataError, match="cut short"):
-        read_recording(bad)
-    (bad / "x.rec").write_bytes(MAGIC + (3).to_bytes(4, "little") + b"{x}")
-    with pytest.raises(DataError, match="unreadable stream header"):
-        read_recording(bad)
+    for magic, crc in (
+        (MAGIC_V1, b""),
+        (MAGIC, zlib.crc32(b"\x03\0\0\0{x}").to_bytes(4, "little")),
+    ):
+        (bad / "x.rec").write_bytes(magic + (100).to_bytes(4, "little") + crc + b"{")
+        with pytest.raises(DataError, match="cut short"):
+            read_recording(bad)
+        (bad / "x.rec").write_bytes(magic + (3).to_bytes(4, "little") + crc + b"{x}")
+        with pytest.raises(DataError, match="unreadable stream header"):
+            read_recording(bad)
 
 
 def test_events_torn_last_line_tolerated(tmp_path):
@@ -368,3 +374,145 @@ def test_kick_writes_now_and_without_kicks_the_interval_holds(tmp_path):
     w.close()
     rec = read_recording(tmp_path / "rec")
     np.testing.assert_array_equal(rec["command"].values[:, 0], [1.0, 2.0])
+
+
+# ------------------------------------------------------------------------------ issue 15 #6, #10
+def _record_offset(f: Path, i: int) -> int:
+    """Byte offset of record ``i`` in a stream file (records follow the header)."""
+    s = read_stream(f, verify_all=False)
+    size = s_record_size(s)
+    return f.stat().st_size - (s.n_records - i) * size
+
+
+def test_a_flipped_byte_anywhere_is_found_by_default(tmp_path):
+    """Issue 15 #6: a flipped byte at record 3000 of 5000 exported silently (only the last 64
+    checksums were checked by default); every checksum is now."""
+    _write(tmp_path / "r", n=5000)
+    f = tmp_path / "r" / "angles.rec"
+    off = _record_offset(f, 3000)
+    data = bytearray(f.read_bytes())
+    data[off + 30] ^= 0x10  # a value byte of record 3000
+    f.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="record 3000 is damaged"):
+        read_recording(tmp_path / "r")
+    with pytest.raises(DataError, match="record 3000"):
+        export_recording(tmp_path / "r", tmp_path / "out")
+    assert not (tmp_path / "out" / "angles.sto").exists()
+
+
+def test_a_relabelled_header_is_found(tmp_path):
+    """Issue 15 #6: a channel relabelled in the header (right ankle → left) exported the right
+    ankle as the left; the header carries a checksum now."""
+    with RecordingWriter(tmp_path / "r", {"support_ratio": 0.0}) as w:
+        s = w.add_stream("angles", ["ankle_angle_r", "knee_angle_r"], kind="input")
+        for i in range(10):
+            s.append(1.0 + 0.01 * i, 0.0, np.array([0.1, -0.5]))
+    f = tmp_path / "r" / "angles.rec"
+    data = f.read_bytes()
+    assert data.count(b"ankle_angle_r") == 1
+    f.write_bytes(data.replace(b"ankle_angle_r", b"ankle_angle_l"))
+    with pytest.raises(DataError, match=r"angles.rec: .*header is damaged"):
+        read_recording(tmp_path / "r")
+
+
+def test_the_torn_end_is_bounded_by_the_flush_intervals(tmp_path):
+    """Issue 15 #6: 5005 damaged records at the end were dropped as a torn end. A crash can
+    tear only what the writer had not flushed: a few flush intervals' worth."""
+    _write(tmp_path / "r", n=8000)
+    f = tmp_path / "r" / "angles.rec"
+    (tmp_path / "r" / "session.json").write_text('{"support_ratio": 0.4}')  # a run killed
+    data = bytearray(f.read_bytes())
+    off = _record_offset(f, 8000 - 5005)
+    data[off:] = bytes(len(data) - off)  # zeros: 5005 records whose checksum fails
+    f.write_bytes(bytes(data))
+    with pytest.raises(DataError, match=r"last 5005 records fail their checksum.*at most"):
+        read_recording(tmp_path / "r")
+    # What a crash leaves (blocks never written and a partial record) is still dropped.
+    _write(tmp_path / "clean", n=8000)
+    size = s_record_size(read_stream(tmp_path / "clean" / "angles.rec"))
+    clean = (tmp_path / "clean" / "angles.rec").read_bytes()
+    f.write_bytes(clean + bytes(49 * size) + bytes(size - 7))
+    s = read_recording(tmp_path / "r")["angles"]
+    assert s.n_records == 8000 and s.dropped_records == 49 and s.dropped_bytes == size - 7
+
+
+def test_a_recording_that_ended_cleanly_has_no_torn_end(tmp_path):
+    """A recording closed cleanly was flushed and synced: damage at its end is damage."""
+    _write(tmp_path / "r", n=100)
+    f = tmp_path / "r" / "angles.rec"
+    f.write_bytes(f.read_bytes()[:-5])
+    assert "ended" in json.loads((tmp_path / "r" / "session.json").read_text())
+    with pytest.raises(DataError, match="ended cleanly"):
+        read_recording(tmp_path / "r")
+
+
+def test_a_stream_the_session_declares_must_be_there(tmp_path):
+    """Issue 15 #6: with command.rec missing, the export wrote no torque_command.sto and said
+    nothing; the session lists its streams, and a missing one is an error."""
+    with RecordingWriter(tmp_path / "r", {"support_ratio": 0.3}) as w:
+        a = w.add_stream("angles", ["ankle_angle_r"], kind="input", nominal_rate=100.0)
+        c = w.add_stream("command", ["ankle_angle_r"], kind="output", nominal_rate=1000.0)
+        for i in range(20):
+            a.append(1.0 + 0.01 * i, 0.0, np.array([0.01 * i]))
+            c.append(1.0 + 0.01 * i, 0.0, np.array([-1.0 * i]))
+    (tmp_path / "r" / "command.rec").unlink()
+    with pytest.raises(DataError, match=r"missing: command\.rec"):
+        export_recording(tmp_path / "r", tmp_path / "out")
+    # even when it goes before the end was written (a run killed while running)
+    ses = json.loads((tmp_path / "r" / "session.json").read_text())
+    assert ses["streams"] == ["angles", "command"]
+    del ses["ended"], ses["records"]
+    (tmp_path / "r" / "session.json").write_text(json.dumps(ses))
+    with pytest.raises(DataError, match=r"missing: command\.rec"):
+        read_recording(tmp_path / "r")
+
+
+def test_a_session_file_that_is_not_utf8_is_a_data_error(tmp_path):
+    _write(tmp_path / "r", n=10)
+    (tmp_path / "r" / "session.json").write_bytes(b'{"subject": "\xff\xfe"}')
+    with pytest.raises(DataError, match=r"session.json: not a UTF-8 text file"):
+        read_recording(tmp_path / "r")
+
+
+def test_events_are_never_appended_to_an_existing_file(tmp_path):
+    """Issue 15 #10: ``--record DIR`` appended to an events.jsonl already in DIR, and opened
+    it without O_EXCL/O_NOFOLLOW (a planted symlink was followed)."""
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "events.jsonl").write_text('{"event": "start", "time": 1.0}\n')
+    with pytest.raises(DataError, match="already holds a recording"):
+        RecordingWriter(tmp_path / "r")
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me\n")
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "events.jsonl").symlink_to(victim)
+    with pytest.raises(DataError, match="already holds a recording"):
+        RecordingWriter(tmp_path / "s")
+    assert victim.read_text() == "keep me\n"
+    (tmp_path / "t").mkdir()
+    (tmp_path / "t" / "session.json.tmp").symlink_to(victim)  # the old temporary name
+    with RecordingWriter(tmp_path / "t", {"support_ratio": 0.0}) as w:
+        w.event("start", 1.0)
+    assert victim.read_text() == "keep me\n"
+
+
+def test_export_does_not_write_through_planted_symlinks(tmp_path):
+    """Issue 15 #10: outputs followed symlinks planted at their names and overwrote the files
+    they point to. The link is replaced by the output; its target is left alone."""
+    rec = tmp_path / "r"
+    with RecordingWriter(rec, {"support_ratio": 0.3}) as w:
+        a = w.add_stream("angles", ["ankle_angle_r"], kind="input", nominal_rate=100.0)
+        for i in range(20):
+            a.append(1.0 + 0.01 * i, 0.0, np.array([0.01 * i]))
+    out = tmp_path / "out"
+    out.mkdir()
+    victims = {}
+    for name in ("angles.sto", "recording.toml"):
+        v = tmp_path / f"victim-{name}"
+        v.write_text("precious\n")
+        (out / name).symlink_to(v)
+        victims[name] = v
+    export_recording(rec, out)
+    for name, v in victims.items():
+        assert v.read_text() == "precious\n"
+        assert not (out / name).is_symlink()
+    assert read_table(out / "angles.sto").n_rows == 20

@@ -584,7 +584,11 @@ def export_command(
     conditions: Path | None = typer.Option(
         None, "--conditions", help="Conditions CSV (start_s,end_s,label,kind) to put beside it."
     ),
-    verify: bool = typer.Option(False, "--verify", help="Check every record's checksum."),
+    verify: bool = typer.Option(
+        True,
+        "--verify/--no-verify",
+        help="Check every record's checksum (default; --no-verify: the last 64 per stream).",
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Export a recording to OpenSim .sto files and recording.toml, as `nmbc analyze` reads them.

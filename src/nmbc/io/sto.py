@@ -26,6 +26,7 @@ angles.
 
 from __future__ import annotations
 
+import io
 import logging
 import math
 import re
@@ -36,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nmbc._files import read_bytes, write_text
 from nmbc.errors import DataError
 
 __all__ = [
@@ -47,6 +49,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: Largest table read (bytes): an hour of 16 channels of raw EMG at 2 kHz is about 1.5 GB.
+MAX_TABLE_BYTES = 2 * 1024**3
 
 _TRUE = {"yes", "true", "1", "y"}
 _FALSE = {"no", "false", "0", "n"}
@@ -249,12 +254,10 @@ def read_table(
     """
     p = Path(path)
     spath = str(p)
+    # Bounded, regular files only: a path to a pipe or a device (/dev/zero) never ends.
+    raw = read_bytes(p, what=".sto or .mot file", max_bytes=MAX_TABLE_BYTES)
     try:
-        text = p.read_text(encoding="utf-8-sig", errors="strict")
-    except FileNotFoundError:
-        raise DataError("file not found", spath) from None
-    except IsADirectoryError:
-        raise DataError("is a directory, expected a .sto or .mot file", spath) from None
+        text = raw.decode("utf-8-sig", errors="strict")
     except UnicodeDecodeError as exc:
         raise DataError(f"not a text file ({exc.reason})", spath) from None
     lines = text.splitlines()
@@ -489,8 +492,11 @@ def write_table(
     header.append("endheader")
     fmt = f"%.{precision}g"
     out = np.column_stack([table.time, data])
-    with p.open("w", encoding="utf-8", newline="\n") as fh:
-        fh.write("\n".join(header) + "\n")
-        fh.write("\t".join(["time", *labels]) + "\n")
-        np.savetxt(fh, out, fmt=fmt, delimiter="\t")
+    fh = io.StringIO()
+    fh.write("\n".join(header) + "\n")
+    fh.write("\t".join(["time", *labels]) + "\n")
+    np.savetxt(fh, out, fmt=fmt, delimiter="\t")
+    # A new file renamed over the target: a symlink planted at its name is replaced, never
+    # written through.
+    write_text(p, fh.getvalue())
     return p

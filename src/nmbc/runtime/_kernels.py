@@ -210,3 +210,32 @@ def warm_up() -> None:
         np.zeros((1, 1), dtype=np.int64),
     )
     _check_excitations(x, t, 2.0, 0.02, np.full(1, np.nan), np.zeros((1, 1), dtype=np.int64))
+
+
+def _crc_table() -> np.ndarray:
+    """zlib's CRC-32 table (reflected polynomial 0xEDB88320)."""
+    table = np.zeros(256, dtype=np.uint32)
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = (c >> 1) ^ 0xEDB88320 if c & 1 else c >> 1
+        table[i] = c
+    return table
+
+
+CRC_TABLE = _crc_table()
+
+
+@jit
+def _crc32_rows(rows, n_bytes, table, out):
+    """``zlib.crc32`` of the first ``n_bytes`` of each row of a ``(n, size)`` uint8 array.
+
+    The recording reader checks every record's checksum with it: one Python call of
+    ``zlib.crc32`` per record took 1-2 µs (18 s for an hour of 1 kHz and 2 kHz streams), this
+    loop a few ns per byte. Its reference is ``zlib.crc32`` itself (tests/runtime/test_kernels.py).
+    """
+    for i in range(rows.shape[0]):
+        c = np.uint32(0xFFFFFFFF)
+        for j in range(n_bytes):
+            c = table[(c ^ rows[i, j]) & np.uint32(0xFF)] ^ (c >> np.uint32(8))
+        out[i] = c ^ np.uint32(0xFFFFFFFF)

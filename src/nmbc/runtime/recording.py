@@ -13,9 +13,11 @@ Layout of a recording folder
 
 Binary stream file
 ------------------
-An 8-byte magic ``NMBCREC1``, a little-endian ``uint32`` header length, then that many bytes of
-UTF-8 JSON (``stream``, ``kind``, ``channels``, ``units``, ``nominal_rate``, ``record_size``,
-``fields``), padded with spaces. Then fixed-size little-endian records::
+An 8-byte magic ``NMBCREC2``, a little-endian ``uint32`` header length, a ``uint32`` CRC-32 of
+the length and the header, then that many bytes of UTF-8 JSON (``stream``, ``kind``,
+``channels``, ``units``, ``nominal_rate``, ``record_size``, ``fields``, ``flush_interval_s``,
+``fsync_interval_s``), padded with spaces. (Files of format 1, magic ``NMBCREC1``, have no
+header checksum; they are read with a warning.) Then fixed-size little-endian records::
 
     uint64 seq        0, 1, 2, ... (a hole or a repeat means damage)
     float64 timestamp LSL time stamp of the sample, s (outputs: the time they refer to)
@@ -29,8 +31,15 @@ The loop thread packs records into memory; a writer thread ``write()``-s them ev
 ``flush_interval`` (20 ms) and ``fsync()``-s every ``fsync_interval`` (50 ms). Killing the
 process (``kill -9``) loses only what was not yet written (≤ ``flush_interval`` plus the writer's
 wake-up delay; the page cache survives the process); a power cut loses at most
-``fsync_interval`` more. :func:`read_recording` drops a torn last record (a partial write) and
-trailing records whose checksum fails, and reports how much it dropped.
+``fsync_interval`` more. :func:`read_recording` checks every record's checksum and number; it
+drops a torn last record (a partial write) and trailing records whose checksum fails, as long as
+they are no more than a crash can leave (a few flush intervals' worth) and the recording did not
+end cleanly, and reports how much it dropped; anything else is damage (a ``DataError`` naming the
+file and the record). ``session.json`` lists the streams as they are added: a recording without
+one of them is refused.
+
+Files are created with ``O_EXCL | O_NOFOLLOW`` (a folder that holds any file of a recording is
+refused, and a symlink planted there is never followed); ``session.json`` is replaced atomically.
 """
 
 from __future__ import annotations
@@ -53,11 +62,13 @@ from typing import Any
 import numpy as np
 
 from nmbc import __version__
+from nmbc._files import check_output_dir, read_bytes, read_text, write_bytes, write_text
 from nmbc._toml import dumps_toml
 from nmbc.errors import DataError
 
 __all__ = [
     "MAGIC",
+    "MAGIC_V1",
     "RecordedStream",
     "Recording",
     "RecordingWriter",
@@ -68,10 +79,14 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-MAGIC = b"NMBCREC1"
+MAGIC = b"NMBCREC2"
+MAGIC_V1 = b"NMBCREC1"  # format 1: no header checksum (read, with a warning)
 _HEAD = struct.Struct("<Qdd")
 _CRC = struct.Struct("<I")
-_TAIL_CHECK = 64  # trailing records whose checksum is always verified
+_TAIL_CHECK = 64  # trailing records checked with verify_all=False
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+#: Files of a recording: a folder holding any of them is not written into.
+_RECORDING_FILES = ("session.json", "events.jsonl")
 
 
 def _record_dtype(k: int) -> np.dtype:
@@ -155,11 +170,19 @@ class RecordingWriter:
         fsync_interval: float | None = 0.05,
     ) -> None:
         self.path = Path(path)
-        if self.path.exists() and any(self.path.glob("*.rec")):
-            raise DataError("folder already holds a recording; choose a new one", self.path)
-        self.path.mkdir(parents=True, exist_ok=True)
         if not (flush_interval > 0):
             raise ValueError("flush_interval must be positive")
+        if self.path.is_symlink() and not self.path.exists():
+            raise DataError("is a symbolic link to nothing; choose a new folder", self.path)
+        if self.path.exists() and not self.path.is_dir():
+            raise DataError("is a file; a recording is a folder: choose a new one", self.path)
+        if self.path.is_dir() and (
+            any(self.path.glob("*.rec"))
+            or any(os.path.lexists(self.path / f) for f in _RECORDING_FILES)
+        ):
+            raise DataError("folder already holds a recording; choose a new one", self.path)
+        check_output_dir(self.path, "recording folder")
+        self.path.mkdir(parents=True, exist_ok=True)
         self.flush_interval = flush_interval
         self.fsync_interval = fsync_interval
         self.session: dict[str, Any] = {
@@ -168,14 +191,23 @@ class RecordingWriter:
             "nmbc_version": __version__,
             "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
             **dict(session or {}),
+            "streams": [],
         }
-        self._write_session()
         self._streams: dict[str, StreamRecorder] = {}
         self._fds: dict[str, int] = {}
         self._events: deque[bytes] = deque()
-        self._events_fd = os.open(
-            self.path / "events.jsonl", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644
-        )
+        # O_EXCL: never append to (or through a symlink to) a file that is already there.
+        try:
+            self._events_fd = os.open(
+                self.path / "events.jsonl",
+                os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND | _NOFOLLOW,
+                0o644,
+            )
+        except FileExistsError:
+            raise DataError(
+                "folder already holds a recording (events.jsonl); choose a new one", self.path
+            ) from None
+        self._write_session()
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
@@ -194,9 +226,10 @@ class RecordingWriter:
 
     # --------------------------------------------------------------- setup
     def _write_session(self) -> None:
-        tmp = self.path / "session.json.tmp"
-        tmp.write_text(json.dumps(self.session, indent=2, default=str) + "\n", encoding="utf-8")
-        os.replace(tmp, self.path / "session.json")
+        # A new temporary file, renamed over session.json: never written through a symlink.
+        write_text(
+            self.path / "session.json", json.dumps(self.session, indent=2, default=str) + "\n"
+        )
 
     def add_stream(
         self,
@@ -250,18 +283,31 @@ class RecordingWriter:
                 "crc32:u4",
             ],
             "meta": dict(meta or {}),
+            # How long records can wait in memory (the reader bounds a torn end by them).
+            "flush_interval_s": self.flush_interval,
+            "fsync_interval_s": self.fsync_interval,
         }
         body = json.dumps(header, default=str).encode("utf-8")
-        pad = (-(len(MAGIC) + 4 + len(body))) % 8
+        pad = (-(len(MAGIC) + 8 + len(body))) % 8
         body += b" " * pad
-        fd = os.open(
-            self.path / f"{name}.rec", os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644
-        )
-        _write_all(fd, MAGIC + struct.pack("<I", len(body)) + body)
+        length = struct.pack("<I", len(body))
+        try:
+            fd = os.open(
+                self.path / f"{name}.rec",
+                os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND | _NOFOLLOW,
+                0o644,
+            )
+        except FileExistsError:
+            raise DataError(f"{name}.rec exists already; choose a new folder", self.path) from None
+        _write_all(fd, MAGIC + length + _CRC.pack(zlib.crc32(length + body)) + body)
         os.fsync(fd)
         with self._lock:
             self._streams[name] = rec
             self._fds[name] = fd
+        # The session lists its streams from the start: a reader refuses a recording that
+        # lacks one (a lost command.rec must not export as a recording without commands).
+        self.session["streams"] = [*self.session["streams"], name]
+        self._write_session()
         return rec
 
     def event(self, kind: str, time: float, **fields: Any) -> None:
@@ -433,35 +479,72 @@ class Recording:
             ) from None
 
 
-def read_stream(path: str | PathLike[str], *, verify_all: bool = False) -> RecordedStream:
-    """Read one ``.rec`` file; drops a torn tail, raises on damage elsewhere.
+def _torn_bound(header: Mapping[str, Any], rec: np.ndarray, keep: int) -> tuple[int, float, float]:
+    """The most trailing records a crash can tear: ``(records, rate Hz, window s)``.
+
+    A record waits in memory at most two flush intervals (the writer is kicked, else wakes
+    every interval) before it is written, and at most the fsync interval more before it is on
+    the disk (a power cut); twice that many records at the stream's rate, plus a few, allow
+    for bursts (a chunk of EMG is appended at once).
+    """
+    flush = float(header.get("flush_interval_s") or 0.02)
+    fsync = header.get("fsync_interval_s", 0.05)
+    # Without fsync the OS writes dirty pages back within its own 30 s (Linux's default).
+    window = 2.0 * 2.0 * flush + (30.0 if fsync is None else float(fsync))
+    rate = float(header.get("nominal_rate") or 0.0)
+    if rate <= 0.0 and keep >= 2:
+        span = float(rec["clock"][keep - 1] - rec["clock"][0])
+        rate = (keep - 1) / span if span > 0 else 0.0
+    return math.ceil(2.0 * rate * window) + 16, rate, window
+
+
+def read_stream(
+    path: str | PathLike[str], *, verify_all: bool = True, allow_torn: bool = True
+) -> RecordedStream:
+    """Read one ``.rec`` file; drops a torn tail, raises on damage.
 
     Parameters
     ----------
     path
         The file.
     verify_all
-        Check every record's checksum (slower); by default the record numbers are checked for
-        every record and the checksums of the last 64.
+        Check every record's checksum (the default; a compiled loop makes it cheap). ``False``
+        checks only the last 64 (and every record number).
+    allow_torn
+        Accept a torn end (trailing records that fail their checksum, or a partial record),
+        bounded by what a crash can leave (see :func:`_torn_bound`). ``False`` for a recording
+        that ended cleanly: it was flushed and synced, so any such end is damage.
 
     Raises
     ------
     DataError
-        Naming the file (and the record): bad magic, unreadable header, damage before the end.
+        Naming the file (and the record): bad magic, unreadable or damaged header, damage
+        before the end, a damaged end longer than a crash can tear.
     """
+    from nmbc.runtime import _kernels as K  # noqa: N812
+
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise DataError("file not found", p) from None
-    if len(raw) < len(MAGIC) + 4 or raw[: len(MAGIC)] != MAGIC:
+    raw = read_bytes(p, what="stream recording")
+    magic = raw[: len(MAGIC)]
+    if len(raw) < len(MAGIC) + 4 or magic not in (MAGIC, MAGIC_V1):
         raise DataError("not an nmbc stream recording (bad magic number)", p)
     (hlen,) = struct.unpack_from("<I", raw, len(MAGIC))
-    start = len(MAGIC) + 4 + hlen
+    head = len(MAGIC) + (8 if magic == MAGIC else 4)
+    start = head + hlen
     if start > len(raw):
         raise DataError(f"header of {hlen} bytes is cut short (file has {len(raw)})", p)
+    if magic == MAGIC:
+        (crc,) = _CRC.unpack_from(raw, len(MAGIC) + 4)
+        if zlib.crc32(raw[len(MAGIC) : len(MAGIC) + 4] + raw[head:start]) != crc:
+            raise DataError(
+                "header is damaged (checksum mismatch): its channel labels, units and rates "
+                "cannot be trusted",
+                p,
+            )
+    else:
+        log.warning("%s: format 1 recording, its header has no checksum", p)
     try:
-        header = json.loads(raw[len(MAGIC) + 4 : start].decode("utf-8"))
+        header = json.loads(raw[head:start].decode("utf-8"))
         channels = tuple(str(c) for c in header["channels"])
         size = int(header["record_size"])
         name = str(header["stream"])
@@ -478,26 +561,44 @@ def read_stream(path: str | PathLike[str], *, verify_all: bool = False) -> Recor
     n = len(body) // size
     dropped_bytes = len(body) - n * size
     rec = np.frombuffer(body, dtype=dtype, count=n)
-
-    def crc_ok(i: int) -> bool:
-        b = body[i * size : (i + 1) * size - 4]
-        return zlib.crc32(b) == int(rec["crc"][i])
-
-    # Trailing records with a bad checksum are the torn end of a crash: drop them.
+    rows = np.frombuffer(body, dtype=np.uint8, count=n * size).reshape(n, size)
+    first = 0 if verify_all else max(0, n - _TAIL_CHECK)
+    crc = np.zeros(n - first, dtype=np.uint32)
+    K._crc32_rows(rows[first:], size - _CRC.size, K.CRC_TABLE, crc)
+    bad = np.flatnonzero(crc != rec["crc"][first:]) + first
+    # Trailing records with a bad checksum are the torn end of a crash: drop them, if a
+    # crash can explain them.
     keep = n
-    while keep > 0 and not crc_ok(keep - 1):
+    j = bad.size - 1
+    while j >= 0 and bad[j] == keep - 1:
         keep -= 1
+        j -= 1
     dropped_records = n - keep
+    if dropped_records or dropped_bytes:
+        if not allow_torn:
+            raise DataError(
+                f"the last {dropped_records} records fail their checksum"
+                + (f" and {dropped_bytes} bytes do not form a record" if dropped_bytes else "")
+                + ", but the recording ended cleanly (it was flushed and synced): the file is "
+                "damaged",
+                p,
+            )
+        limit, rate, window = _torn_bound(header, rec, keep)
+        if dropped_records > limit:
+            raise DataError(
+                f"the last {dropped_records} records fail their checksum: more than a crash "
+                f"can tear (at most {limit} at {rate:.0f} Hz, {window * 1e3:.0f} ms of "
+                "writing): the file is damaged",
+                p,
+            )
+    if j >= 0:
+        raise DataError(f"record {int(bad[0])} is damaged (checksum mismatch) before the end", p)
     rec = rec[:keep]
-    check = range(keep) if verify_all else range(max(0, keep - _TAIL_CHECK), keep)
-    for i in check:
-        if not crc_ok(i):
-            raise DataError(f"record {i} is damaged (checksum mismatch) before the end", p)
     seq = rec["seq"]
     if keep:
-        bad = np.flatnonzero(seq != np.arange(keep, dtype=np.uint64))
-        if bad.size:
-            i = int(bad[0])
+        wrong = np.flatnonzero(seq != np.arange(keep, dtype=np.uint64))
+        if wrong.size:
+            i = int(wrong[0])
             raise DataError(
                 f"record {i} has sequence number {int(seq[i])} (expected {i}): damaged file", p
             )
@@ -523,35 +624,53 @@ def read_stream(path: str | PathLike[str], *, verify_all: bool = False) -> Recor
     )
 
 
-def read_recording(path: str | PathLike[str], *, verify_all: bool = False) -> Recording:
+def read_recording(path: str | PathLike[str], *, verify_all: bool = True) -> Recording:
     """Read a recording folder (streams, events, session), tolerating a torn end.
+
+    Every record's checksum is checked (``verify_all=False``: the last 64 of each stream);
+    a torn end is accepted only if the recording did not end cleanly (see :func:`read_stream`).
 
     Raises
     ------
     DataError
-        If the folder does not exist or holds no stream files, or a file is damaged.
+        If the folder does not exist or holds no stream files, a stream the session lists is
+        missing, or a file is damaged.
     """
     p = Path(path)
-    if not p.is_dir():
+    if not p.exists():
         raise DataError("recording folder not found", p)
+    if not p.is_dir():
+        raise DataError("is a file, expected a recording folder", p)
     files = sorted(p.glob("*.rec"))
     if not files:
         raise DataError("no stream files (*.rec): not an nmbc recording", p)
     session: dict[str, Any] = {}
     sp = p / "session.json"
-    if sp.exists():
+    if os.path.lexists(sp):
         try:
-            session = json.loads(sp.read_text(encoding="utf-8"))
+            session = json.loads(read_text(sp, what="session file", max_bytes=64 * 1024**2))
         except json.JSONDecodeError as exc:
             raise DataError(f"unreadable session file ({exc})", sp) from None
+        if not isinstance(session, dict):
+            raise DataError("session file does not hold a JSON object", sp)
+    declared = session.get("streams") or list(session.get("records") or {})
+    missing = [str(n) for n in declared if not (p / f"{n}.rec").is_file()]
+    if missing:
+        raise DataError(
+            "the session lists stream(s) whose file is missing: "
+            + ", ".join(f"{n}.rec" for n in missing)
+            + " (a recording without them would export without their tables)",
+            p,
+        )
+    ended = "ended" in session
     streams = {}
     for f in files:
-        s = read_stream(f, verify_all=verify_all)
+        s = read_stream(f, verify_all=verify_all, allow_torn=not ended)
         streams[s.name] = s
     events: list[dict[str, Any]] = []
     ep = p / "events.jsonl"
-    if ep.exists():
-        lines = ep.read_bytes().split(b"\n")
+    if os.path.lexists(ep):
+        lines = read_bytes(ep, what="event file").split(b"\n")
         for i, line in enumerate(lines):
             if not line.strip():
                 continue
@@ -619,7 +738,7 @@ def export_recording(
     path: str | PathLike[str],
     output: str | PathLike[str],
     *,
-    verify_all: bool = False,
+    verify_all: bool = True,
     conditions: str | PathLike[str] | None = None,
 ) -> ExportResult:
     """Write a recording as OpenSim ``.sto`` files plus ``recording.toml`` for the analysis.
@@ -640,7 +759,7 @@ def export_recording(
     output
         Folder for the tables.
     verify_all
-        Check every record's checksum.
+        Check every record's checksum (the default; ``False``: the last 64 per stream).
     conditions
         A conditions CSV (``start_s,end_s,label,kind``, seconds from the first frame) copied
         next to the tables and named in ``recording.toml``.
@@ -651,12 +770,10 @@ def export_recording(
         If the recording is unreadable, has none of the streams above, or its session lacks
         the support ratio; if the conditions file is missing.
     """
-    import shutil
-
     from nmbc.io.sto import Table, write_table
 
+    out = check_output_dir(output)
     rec = read_recording(path, verify_all=verify_all)
-    out = Path(output)
     present = [s for s in EXPORT_FILES if s in rec.streams and rec.streams[s].n_records > 0]
     if not present:
         raise DataError(
@@ -716,7 +833,7 @@ def export_recording(
         "name": ses.get("name") or Path(rec.path).name,
     }
     if conditions is not None:
-        shutil.copyfile(conditions, out / "conditions.csv")
+        write_bytes(out / "conditions.csv", read_bytes(conditions, what="conditions file"))
         summary["conditions"] = "conditions.csv"
         files["conditions"] = str(out / "conditions.csv")
     summary["info"] = {
@@ -730,6 +847,6 @@ def export_recording(
         "n_faults": len(rec.faults),
         "torque_exo": "actuator (measured)" if "actuator" in present else "command",
     }
-    (out / "recording.toml").write_text(dumps_toml(summary), encoding="utf-8")
+    write_text(out / "recording.toml", dumps_toml(summary))
     files["recording"] = str(out / "recording.toml")
     return ExportResult(str(out), files, rows, t0, dropped, len(rec.faults))
