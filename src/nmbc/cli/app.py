@@ -78,6 +78,15 @@ def _register_optional() -> None:
 _register_optional()
 
 
+def _file_error(exc: OSError | UnicodeDecodeError) -> str:
+    """One line for an OS or decoding error: the file(s), then what went wrong."""
+    if isinstance(exc, UnicodeDecodeError):
+        return f"a file is not UTF-8 text (byte {exc.start}: {exc.reason}); --debug shows which"
+    names = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+    what = exc.strerror or type(exc).__name__
+    return f"{' -> '.join(names)}: {what}" if names else f"{what} ({exc})"
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``nmbc`` console script."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -89,6 +98,15 @@ def main(argv: list[str] | None = None) -> None:
             raise
         err_console.print(f"nmbc: error: {exc}", highlight=False, markup=False, soft_wrap=True)
         sys.exit(exc.exit_code)
+    except (OSError, UnicodeDecodeError) as exc:
+        # A file the user named could not be read or written (permission denied, a folder
+        # where a file is expected, a disk full, bytes that are not UTF-8): bad input, one line.
+        if debug:
+            raise
+        err_console.print(
+            f"nmbc: error: {_file_error(exc)}", highlight=False, markup=False, soft_wrap=True
+        )
+        sys.exit(2)
     except KeyboardInterrupt:
         err_console.print("nmbc: interrupted", highlight=False)
         sys.exit(130)

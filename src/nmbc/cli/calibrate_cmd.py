@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import signal
 import time
 from pathlib import Path
@@ -21,6 +23,37 @@ def _split(values: list[str]) -> list[str]:
     for v in values:
         out.extend(p.strip() for p in v.split(",") if p.strip())
     return out
+
+
+def _check_output(output: Path, subject: Path) -> None:
+    """``--output`` must be a file we can write, and not the input subject (or a link to it)."""
+    from nmbc._files import check_output_file
+
+    check_output_file(output, "calibrated subject (--output)")
+    if output.exists() and subject.exists() and os.path.samefile(output, subject):
+        raise ConfigError(
+            f"--output {output} is the input subject {subject}: write the calibrated subject "
+            "to a new file (the input is what the calibration started from)"
+        )
+
+
+def _save_replacing(save, subject, output: Path, **kw) -> Path:
+    """``save(subject, tmp)`` into a new file beside ``output``, renamed over it: a symlink
+    planted at ``output`` is replaced, never written through, and a reader never sees half a
+    file."""
+    folder = output.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+    tmp = folder / f".{output.name}.{os.getpid()}.tmp"
+    os.close(os.open(tmp, flags, 0o644))
+    try:
+        save(subject, tmp, **kw)
+        os.replace(tmp, output)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return output
 
 
 def register(app: typer.Typer) -> None:
@@ -106,6 +139,9 @@ def register(app: typer.Typer) -> None:
         from nmbc.calibration.pretune import pretune_subject
         from nmbc.model.subject import load_subject, save_subject
 
+        # The output first: a calibration can take minutes, and must not end in an error
+        # about where to write it (or overwrite the subject it started from).
+        _check_output(output, subject)
         subj = load_subject(subject)
         if tendon is not None:
             if tendon not in ("elastic", "stiff"):
@@ -227,7 +263,8 @@ def register(app: typer.Typer) -> None:
                 result = cal.fit(subj, trials)
         finally:
             signal.signal(signal.SIGINT, old)
-        written = save_subject(
+        written = _save_replacing(
+            save_subject,
             result.subject,
             output,
             header=f"nmbc subject calibrated from {subject.name} on {', '.join(trials)} "

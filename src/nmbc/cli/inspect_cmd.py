@@ -113,8 +113,9 @@ def _print_human(info: dict) -> None:
     if info["kind"] == "table":
         console.print(f"[bold]{info['path']}[/]  ({info['header_style']} header)")
         deg = {True: "degrees", False: "radians", None: "not stated"}[info["in_degrees"]]
+        rate = "no rate (one row)" if info["rate_hz"] is None else f"{info['rate_hz']:g} Hz"
         console.print(
-            f"{info['rows']} rows × {info['n_columns']} columns, {info['rate_hz']:g} Hz, "
+            f"{info['rows']} rows × {info['n_columns']} columns, {rate}, "
             f"{info['start_s']:g}–{info['end_s']:g} s ({info['duration_s']:.3f} s), "
             f"angles on disk: {deg}"
             + ("" if info["uniform"] else ", [yellow]non-uniform time steps[/]")

@@ -290,6 +290,8 @@ def _run(
         raise ConfigError(f"--duration must be a positive number of seconds, got {duration:g}")
     if not subject.is_file():
         raise ConfigError(f"{subject}: subject file not found")
+    if record is not None:
+        RecordingWriter.check_new(record)  # now, not after the model is built and compiled
     exo = exo_condition or ("assisted" if support_ratio > 0 else "non-assisted")
     if exo not in ("assisted", "non-assisted"):
         raise ConfigError(f"--exo-condition must be assisted or non-assisted, got {exo!r}")

@@ -64,7 +64,7 @@ import numpy as np
 from nmbc import __version__
 from nmbc._files import check_output_dir, read_bytes, read_text, write_bytes, write_text
 from nmbc._toml import dumps_toml
-from nmbc.errors import DataError
+from nmbc.errors import DataError, NmbcError
 
 __all__ = [
     "MAGIC",
@@ -172,16 +172,7 @@ class RecordingWriter:
         self.path = Path(path)
         if not (flush_interval > 0):
             raise ValueError("flush_interval must be positive")
-        if self.path.is_symlink() and not self.path.exists():
-            raise DataError("is a symbolic link to nothing; choose a new folder", self.path)
-        if self.path.exists() and not self.path.is_dir():
-            raise DataError("is a file; a recording is a folder: choose a new one", self.path)
-        if self.path.is_dir() and (
-            any(self.path.glob("*.rec"))
-            or any(os.path.lexists(self.path / f) for f in _RECORDING_FILES)
-        ):
-            raise DataError("folder already holds a recording; choose a new one", self.path)
-        check_output_dir(self.path, "recording folder")
+        self.check_new(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
         self.flush_interval = flush_interval
         self.fsync_interval = fsync_interval
@@ -218,6 +209,31 @@ class RecordingWriter:
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="nmbc-recorder", daemon=True)
         self._thread.start()
+
+    @staticmethod
+    def check_new(path: str | PathLike[str]) -> Path:
+        """Whether ``path`` can take a new recording (``nmbc run`` asks before it starts).
+
+        Raises
+        ------
+        DataError
+            If it is a file, a dangling link, a folder holding any file of a recording, or
+            cannot be created.
+        """
+        p = Path(path)
+        if p.is_symlink() and not p.exists():
+            raise DataError("is a symbolic link to nothing; choose a new folder", p)
+        if p.exists() and not p.is_dir():
+            raise DataError("is a file; a recording is a folder: choose a new one", p)
+        if p.is_dir() and (
+            any(p.glob("*.rec")) or any(os.path.lexists(p / f) for f in _RECORDING_FILES)
+        ):
+            raise DataError("folder already holds a recording; choose a new one", p)
+        try:
+            check_output_dir(p, "recording folder")
+        except NmbcError as exc:
+            raise DataError(str(exc)) from None
+        return p
 
     @property
     def thread_id(self) -> int | None:
