@@ -62,7 +62,7 @@ def test_resampled_to_angle_time_base(tmp_path: Path) -> None:
     write_table(tmp_path / "emgFilt.sto", Table(t_emg, (0.1 + 0.2 * t_emg)[:, None], ("ch",)))
     write_table(
         tmp_path / "ik.sto",
-        Table(t_ang, t_ang[:, None], ("ankle_angle_r",)),
+        Table(t_ang, 0.2 * t_ang[:, None], ("ankle_angle_r",)),  # within ±60° (plausible)
         in_degrees=True,
         precision=17,
     )

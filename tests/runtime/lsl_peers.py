@@ -94,19 +94,22 @@ def publish(args) -> None:
     period = 1.0 / push_rate
     t0 = lsl.local_clock()
     n = 0
-    while True:
-        t = t0 + n * period
-        if t - t0 > args.duration:
-            break
-        delay = t - lsl.local_clock()
-        if delay > 0:
-            time.sleep(delay)
-        ripple = 1e-3 * ((n % 7) - 3)
-        row = [v + ripple for v in levels]
-        if args.format.startswith("int"):
-            row = [round(v) + (n % 3) - 1 for v in levels]
-        out.push_sample(row, t)
-        n += 1
+    # Every sample due by now, as one chunk with its own time stamps: a peer that the machine's
+    # load holds back catches up instead of falling behind its rate.
+    while n * period <= args.duration:
+        due = min(int((lsl.local_clock() - t0) / period) + 1, int(args.duration / period) + 1)
+        rows, stamps = [], []
+        while n < due:
+            ripple = 1e-3 * ((n % 7) - 3)
+            row = [v + ripple for v in levels]
+            if args.format.startswith("int"):
+                row = [round(v) + (n % 3) - 1 for v in levels]
+            rows.append(row)
+            stamps.append(t0 + n * period)
+            n += 1
+        if rows:
+            out.push_chunk(rows, stamps)
+        time.sleep(min(period, 0.002))
     _say(sent=n)
     if args.linger:
         time.sleep(args.linger)

@@ -182,3 +182,29 @@ def test_real_model_nonfinite_input_gives_nonfinite_torque(walk36_subject):
     exc[0] = np.nan
     out = model.try_step(exc, ang, 0.01)
     assert not np.all(np.isfinite(out.torques))
+
+
+def test_build_model_refuses_a_tendon_longer_than_its_unit():
+    """Issue 15 #5 for the live model: there is no trial, the neutral pose is checked."""
+    from importlib import resources
+
+    pytest.importorskip("nmbc.model.emgdriven")
+    from nmbc.errors import DataError
+    from nmbc.model.subject import Subject
+
+    def subject(soleus_slack: float) -> Subject:
+        geometry = resources.files("nmbc") / "data" / "geometry" / "gait2392_lowerleg.json"
+        return Subject.from_dict(
+            {
+                "schema_version": 1, "name": "one", "geometry": str(geometry),
+                "dofs": {"ankle_angle_r": ["soleus_r"]}, "channels": {"sol": ["soleus_r"]},
+                "muscles": {"soleus_r": {
+                    "max_isometric_force": 3549.0, "optimal_fiber_length": 0.05,
+                    "tendon_slack_length": soleus_slack, "pennation_angle": 0.4363,
+                }},
+            }
+        )  # fmt: skip
+
+    with pytest.raises(DataError, match=r"tendon_slack_length of soleus_r \(0.8 m\)"):
+        components.build_model(subject(0.8))  # the unit is about 0.3 m long
+    assert components.build_model(subject(0.25)).dof_names == ("ankle_angle_r",)

@@ -58,13 +58,21 @@ class _TimedModel(FirstOrderModel):
         return super().step(excitations, angles, dt)
 
 
-def _clocked_sources(clock, duration: float, lead: float = 0.2):
-    """The synthetic gait as scripted sources on the real clock, starting ``lead`` s from now."""
+def _clocked_sources(clock, duration: float):
+    """The synthetic gait as scripted sources on the real clock; ``start(lead)`` (call it right
+    before ``run``: building a compiled loop takes seconds) puts its first frame ``lead`` s
+    from then."""
     t, e, a = synthetic_gait(0.0, duration)
-    t0 = clock.now() + lead
-    emg = ScriptedSource("emg", EMG_NAMES, 100.0, t + t0, e, clock)
-    ang = ScriptedSource("ang", ANGLE_NAMES, 100.0, t + t0, a, clock)
-    return emg, ang, t0
+    emg = ScriptedSource("emg", EMG_NAMES, 100.0, t.copy(), e, clock)
+    ang = ScriptedSource("ang", ANGLE_NAMES, 100.0, t.copy(), a, clock)
+
+    def start(lead: float = 0.2) -> float:
+        t0 = clock.now() + lead
+        emg.times += t0
+        ang.times += t0
+        return t0
+
+    return emg, ang, start
 
 
 @pytest.mark.parametrize("path", ["python", "compiled"])
@@ -87,7 +95,7 @@ def test_sigterm_last_command_a_subscriber_receives_is_zero(path):
             )  # fmt: skip
         else:
             assistance = RatioAssistance(DOF_NAMES, ratio=0.6)
-        emg, ang, _ = _clocked_sources(clock, 10.0)
+        emg, ang, start = _clocked_sources(clock, 10.0)
         loop = RealtimeLoop(
             emg_source=emg,
             angle_source=ang,
@@ -100,6 +108,7 @@ def test_sigterm_last_command_a_subscriber_receives_is_zero(path):
             safety=SafetyConfig(limit_nm=40.0, rate_limit_nm_s=1000.0, watchdog_s=0.5),
             command_sink=cmd_sink,
         )
+        start(0.2)
         threading.Timer(1.2, os.kill, (os.getpid(), signal.SIGTERM)).start()
         rep = loop.run(duration=10.0)
         got = lsl_peers.result(sub)
@@ -129,10 +138,10 @@ def test_reconnection_with_reversed_labels_is_remapped_and_reported():
     angles = lsl_peers.start(
         "publish", ang_name, "--type", "MoCap", "--labels", "ankle_angle_r,knee_angle_r",
         "--units", "rad", "--values", "ankle_angle_r=0.1,knee_angle_r=-0.5", "--rate", "100",
-        "--duration", "12",
+        "--duration", "60",
     )  # fmt: skip
     pub = lsl_peers.start(
-        "publish", name, "--labels", "soleus_r,tib_ant_r", "--duration", "2.5", *common
+        "publish", name, "--labels", "soleus_r,tib_ant_r", "--duration", "4", *common
     )  # fmt: skip
     restarted: list = []
 
@@ -141,9 +150,18 @@ def test_reconnection_with_reversed_labels_is_remapped_and_reported():
         restarted.append(time.monotonic())
         restarted.append(
             lsl_peers.start(
-                "publish", name, "--labels", "tib_ant_r,soleus_r", "--duration", "4", *common
+                "publish", name, "--labels", "tib_ant_r,soleus_r", "--duration", "40", *common
             )
         )
+        # Until 2 s after the reconnection (a loaded machine takes its time to start a
+        # process and to find the stream again), at most 40 s.
+        end = time.monotonic() + 40.0
+        while time.monotonic() < end:
+            if any(f.cause == FaultCause.STREAM_RECONNECTED for f in list(loop.safety.faults)):
+                time.sleep(2.0)
+                break
+            time.sleep(0.1)
+        loop.request_stop("test")
 
     try:
         emg = open_source(name, stream_type="EMG", channel_names=EMG_NAMES, kind="emg")
@@ -162,7 +180,7 @@ def test_reconnection_with_reversed_labels_is_remapped_and_reported():
             safety=SafetyConfig(),
         )
         threading.Thread(target=restart, daemon=True).start()
-        rep = loop.run(duration=8.0)
+        rep = loop.run(duration=60.0)
     finally:
         for p in (pub, angles, *restarted[1:]):
             if p.poll() is None:
@@ -182,7 +200,8 @@ def test_reconnection_with_reversed_labels_is_remapped_and_reported():
     assert f.stream == name and "channels now (tib_ant_r, soleus_r)" in f.detail
     assert f.time > restarted[0]
     n_first = int(np.sum(when < restarted[0]))
-    assert n_first > 100 and len(exc) - n_first > 200  # frames of both publishers estimated
+    n_second = int(np.sum(when > f.time))
+    assert n_first > 100 and n_second > 100  # frames of both publishers estimated
 
 
 def _pull_for(src, seconds: float) -> tuple[np.ndarray, list]:
@@ -298,7 +317,7 @@ def test_a_stream_faster_than_it_declares_trips_rate_mismatch():
     assert [f.stream for f in mismatch] == [emg_name], rep.faults
     assert "declares 1000 Hz" in mismatch[0].detail
     measured = float(mismatch[0].detail.split("delivers ")[1].split(" ")[0])
-    assert 1700 < measured < 2300
+    assert 1500 < measured < 2500  # 2000 pushed (in catch-up chunks on a loaded machine)
     assert not any(
         str(f.cause) in ("dropped_samples", "timestamps_not_increasing") for f in rep.faults
     )

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from nmbc.errors import DataError
+from nmbc.io.plausibility import check_raw_emg
 from nmbc.io.sto import Table, read_table
 
 __all__ = ["EmgRecording", "as_recording", "load_emg"]
@@ -224,10 +225,12 @@ def load_emg(path: str | PathLike[str], channels: Sequence[str] | None = None) -
     suffix = p.suffix.lower()
     if suffix in (".sto", ".mot"):
         rec = _from_table(read_table(p, angular_columns=()))
+        check_raw_emg(rec.values, rec.names, rec.units, rec.source, rec.time)
     elif suffix == ".c3d":
         from nmbc.io.c3d import read_c3d_analogs
 
         a = read_c3d_analogs(p, channels)
+        check_raw_emg(a.values, a.labels, a.units, a.path, a.time)
         return EmgRecording(
             names=a.labels,
             values=a.values,

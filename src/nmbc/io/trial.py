@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nmbc.errors import DataError
+from nmbc.io.plausibility import check_trial, check_trial_tables
 from nmbc.io.sto import Table, read_table
 
 __all__ = [
@@ -292,6 +293,7 @@ def load_trial(
     if paths["emg"] is None or paths["angles"] is None:
         raise DataError("a trial needs an EMG file and a joint-angle file")
     tables = {k: read_table(p) for k, p in paths.items() if p is not None}
+    check_trial_tables(tables)  # plausible numbers, named by file, column and row
 
     start = max(t.time[0] for t in tables.values())
     end = min(t.time[-1] for t in tables.values())
@@ -329,4 +331,5 @@ def load_trial(
     )
     if spec is not None and (spec.start is not None or spec.end is not None):
         trial = trial.window(spec.start, spec.end)
+    check_trial(trial)
     return trial

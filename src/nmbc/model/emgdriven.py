@@ -38,6 +38,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from nmbc.errors import ConfigError, DataError, EquilibriumError
+from nmbc.io.plausibility import check_excitations, check_tendon_slack
 from nmbc.io.sto import Table, write_table
 from nmbc.io.trial import Signals, Trial
 from nmbc.model.subject import Subject, load_subject
@@ -332,7 +333,8 @@ class EmgDrivenModel:
             If a channel is missing from the trial (named with its file).
         """
         env = emg.select(self.channel_names)
-        x = env / self.subject.mvc()[None, :]
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # checked below
+            x = env / self.subject.mvc()[None, :]
         bad = ~np.isfinite(x)
         if bad.any():
             c = int(np.argmax(bad.any(axis=0)))
@@ -341,6 +343,8 @@ class EmgDrivenModel:
                 emg.source,
                 column=self.channel_names[c],
             )
+        # Before any clipping: a glitch of 1e308 clipped to 1 (or -1e308 to 0) is still a glitch.
+        check_excitations(x, self.channel_names, emg.source, self.subject.mvc())
         settings = self.subject.data.emg
         if settings.below_zero == "clip":
             x = np.maximum(x, 0.0)
@@ -371,6 +375,12 @@ class EmgDrivenModel:
         geo = self.geometry
         out = geo.evaluate(q)
         lengths = np.asarray(out.lengths)[:, self._gidx]
+        check_tendon_slack(
+            lengths,
+            self.params.tendon_slack_length,
+            self.muscle_names,
+            str(self.subject.path or ""),
+        )
         ma_all = np.asarray(out.moment_arms)[:, self._gidx, :]
         ma = ma_all[:, :, self._dof_coord] * self.subject.dof_mask()[None, :, :]
         oor = np.asarray(out.out_of_range)[:, self._gidx]

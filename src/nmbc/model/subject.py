@@ -64,10 +64,14 @@ class MuscleEntry(BaseModel):
 
     model_config = _STRICT
 
-    max_isometric_force: Finite = Field(gt=0, description="N")
-    optimal_fiber_length: Finite = Field(gt=0, lt=1.0, description="m")
-    tendon_slack_length: Finite = Field(gt=0, lt=2.0, description="m")
-    pennation_angle: Finite = Field(ge=0, lt=math.pi / 2, description="rad, at optimal length")
+    # Plausible ranges (issue 15): generous for any human muscle, scaled models included, but
+    # they refuse garbage a model would compute on (1e308 N, a fibre of 1e-300 m, 89.99999°).
+    max_isometric_force: Finite = Field(ge=1.0, le=5e4, description="N")
+    optimal_fiber_length: Finite = Field(ge=0.005, le=0.6, description="m")
+    tendon_slack_length: Finite = Field(gt=0, le=1.0, description="m")
+    pennation_angle: Finite = Field(
+        ge=0, le=math.radians(60.0), description="rad, at optimal length"
+    )
     damping: Finite = Field(default=0.5, ge=0, le=10, description="normalised damping")
     shape_factor: Finite = Field(
         default=-0.001,

@@ -162,6 +162,14 @@ def build_model(subject: Any) -> Any:
     """
     mod = _need("nmbc.model.emgdriven", "the EMG-driven model", 4)
     model = _attr(mod, "EmgDrivenModel", "the EMG-driven model")(subject)
+    kinematics = getattr(model, "kinematics", None)
+    if callable(kinematics):
+        # The offline estimate checks each muscle's tendon slack length against its
+        # muscle-tendon unit at the trial's poses; live there is no trial: the neutral pose.
+        from nmbc.io.trial import Signals
+
+        names = tuple(model.coordinate_names)
+        kinematics(Signals(names, np.zeros((1, len(names))), "the neutral pose"))
     stepper = model.stepper()
     for name in ("channel_names", "coordinate_names", "dof_names", "step"):
         if not hasattr(stepper, name):

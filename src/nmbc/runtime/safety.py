@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from nmbc._files import read_text
 from nmbc.errors import ConfigError
+from nmbc.io.plausibility import JOINT_RANGES_DEG
 from nmbc.runtime import _kernels as K  # noqa: N812
 
 __all__ = [
@@ -52,18 +53,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-# Generous physical bounds per coordinate (side suffix removed), in degrees. They catch garbage
-# (a sensor glitch, degrees sent as radians), not unusual movement; both knee sign conventions
-# (gait2392: flexion negative, Rajagopal: positive) fit inside.
-DEFAULT_ANGLE_RANGES_DEG: dict[str, tuple[float, float]] = {
-    "ankle_angle": (-60.0, 60.0),
-    "subtalar_angle": (-45.0, 45.0),
-    "mtp_angle": (-60.0, 90.0),
-    "knee_angle": (-140.0, 140.0),
-    "hip_flexion": (-60.0, 140.0),
-    "hip_adduction": (-50.0, 50.0),
-    "hip_rotation": (-60.0, 60.0),
-}
+# Generous physical bounds per coordinate (side suffix removed), in degrees: the ranges the
+# offline readers call plausible (nmbc.io.plausibility), so a file and a stream are judged alike.
+DEFAULT_ANGLE_RANGES_DEG: dict[str, tuple[float, float]] = dict(JOINT_RANGES_DEG)
 _FALLBACK_RANGE_DEG = (-180.0, 180.0)
 
 
