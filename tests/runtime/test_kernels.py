@@ -108,7 +108,7 @@ def test_check_excitations_matches_reference(seed):
     assert not any(row[2] for row in ref)
 
 
-@pytest.mark.parametrize("size", [1, 4, 52, 100])
+@pytest.mark.parametrize("size", [1, 4, 9, 52, 100])
 def test_crc32_rows_is_zlib_crc32(size):
     """The recording reader's checksum kernel against zlib, on random and edge rows."""
     import zlib
@@ -117,8 +117,8 @@ def test_crc32_rows_is_zlib_crc32(size):
     rows = rng.integers(0, 256, (300, size), dtype=np.uint8)
     rows[0] = 0
     rows[1] = 255
-    for n_bytes in {0, size - 1 if size > 1 else 0, size}:
+    for n_bytes in sorted({0, 1, max(size - 5, 0), size - 1 if size > 1 else 0, size}):
         out = np.zeros(rows.shape[0], dtype=np.uint32)
-        K._crc32_rows(rows, n_bytes, K.CRC_TABLE, out)
+        K._crc32_rows(rows, n_bytes, K.CRC_TABLES, out)
         want = [zlib.crc32(r[:n_bytes].tobytes()) for r in rows]
         np.testing.assert_array_equal(out, want)

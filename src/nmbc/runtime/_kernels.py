@@ -212,30 +212,60 @@ def warm_up() -> None:
     _check_excitations(x, t, 2.0, 0.02, np.full(1, np.nan), np.zeros((1, 1), dtype=np.int64))
 
 
-def _crc_table() -> np.ndarray:
-    """zlib's CRC-32 table (reflected polynomial 0xEDB88320)."""
-    table = np.zeros(256, dtype=np.uint32)
+def _crc_tables() -> np.ndarray:
+    """zlib's CRC-32 tables for slicing by 8 (reflected polynomial 0xEDB88320), ``(8, 256)``.
+
+    Row 0 is the byte-wise table; row k advances a byte's contribution by k more bytes.
+    """
+    t = np.zeros((8, 256), dtype=np.uint32)
     for i in range(256):
         c = i
         for _ in range(8):
             c = (c >> 1) ^ 0xEDB88320 if c & 1 else c >> 1
-        table[i] = c
-    return table
+        t[0, i] = c
+    for i in range(256):
+        for k in range(1, 8):
+            t[k, i] = (t[k - 1, i] >> 8) ^ t[0, t[k - 1, i] & 0xFF]
+    return t
 
 
-CRC_TABLE = _crc_table()
+CRC_TABLES = _crc_tables()
 
 
 @jit
-def _crc32_rows(rows, n_bytes, table, out):
+def _crc32_rows(rows, n_bytes, tables, out):
     """``zlib.crc32`` of the first ``n_bytes`` of each row of a ``(n, size)`` uint8 array.
 
     The recording reader checks every record's checksum with it: one Python call of
-    ``zlib.crc32`` per record took 1-2 µs (18 s for an hour of 1 kHz and 2 kHz streams), this
-    loop a few ns per byte. Its reference is ``zlib.crc32`` itself (tests/runtime/test_kernels.py).
+    ``zlib.crc32`` per record took 1-2 µs (18 s for an hour of 1 kHz and 2 kHz streams), a
+    byte-wise table loop here 0.45 µs, this slicing-by-8 loop 80 ns for a 92-byte record (on
+    the loaded 2-core VM). Its reference is ``zlib.crc32`` itself
+    (tests/runtime/test_kernels.py).
     """
+    m8 = np.uint32(0xFF)
     for i in range(rows.shape[0]):
+        r = rows[i]
         c = np.uint32(0xFFFFFFFF)
-        for j in range(n_bytes):
-            c = table[(c ^ rows[i, j]) & np.uint32(0xFF)] ^ (c >> np.uint32(8))
+        j = 0
+        while j + 8 <= n_bytes:
+            a = c ^ (
+                np.uint32(r[j])
+                | (np.uint32(r[j + 1]) << np.uint32(8))
+                | (np.uint32(r[j + 2]) << np.uint32(16))
+                | (np.uint32(r[j + 3]) << np.uint32(24))
+            )
+            c = (
+                tables[7, a & m8]
+                ^ tables[6, (a >> np.uint32(8)) & m8]
+                ^ tables[5, (a >> np.uint32(16)) & m8]
+                ^ tables[4, a >> np.uint32(24)]
+                ^ tables[3, r[j + 4]]
+                ^ tables[2, r[j + 5]]
+                ^ tables[1, r[j + 6]]
+                ^ tables[0, r[j + 7]]
+            )
+            j += 8
+        while j < n_bytes:
+            c = tables[0, (c ^ r[j]) & m8] ^ (c >> np.uint32(8))
+            j += 1
         out[i] = c ^ np.uint32(0xFFFFFFFF)

@@ -580,7 +580,7 @@ def read_stream(
     rows = np.frombuffer(body, dtype=np.uint8, count=n * size).reshape(n, size)
     first = 0 if verify_all else max(0, n - _TAIL_CHECK)
     crc = np.zeros(n - first, dtype=np.uint32)
-    K._crc32_rows(rows[first:], size - _CRC.size, K.CRC_TABLE, crc)
+    K._crc32_rows(rows[first:], size - _CRC.size, K.CRC_TABLES, crc)
     bad = np.flatnonzero(crc != rec["crc"][first:]) + first
     # Trailing records with a bad checksum are the torn end of a crash: drop them, if a
     # crash can explain them.
