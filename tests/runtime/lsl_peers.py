@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import time
@@ -100,7 +101,8 @@ def publish(args) -> None:
         due = min(int((lsl.local_clock() - t0) / period) + 1, int(args.duration / period) + 1)
         rows, stamps = [], []
         while n < due:
-            ripple = 1e-3 * ((n % 7) - 3)
+            # not periodic: equal values on both sides of a gap would look like a flat line
+            ripple = 3e-3 * math.sin(0.7 * n + 0.1 * math.sqrt(n))
             row = [v + ripple for v in levels]
             if args.format.startswith("int"):
                 row = [round(v) + (n % 3) - 1 for v in levels]

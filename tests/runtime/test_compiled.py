@@ -233,9 +233,10 @@ def test_compiled_reset_after_an_assistance_fault_holds(tmp_path):
     latched (its input went stale) must hold: the fault code the kernel reported was read
     again in the same turn as the reset and re-latched the command at the reset's time.
 
-    Real clock, scripted inputs on it: the joint angles stop for 100 ms (longer than the
-    assistance's 30 ms input age, shorter than the safety watchdog), then come back; a reset
-    is asked for 0.3 s later."""
+    Real clock, scripted inputs on it: the joint angles stop for 300 ms (longer than the
+    assistance's 150 ms input age, shorter than the safety watchdog), then come back; a reset
+    is asked for 0.4 s later. (Generous ages: on a loaded machine an estimate can be 30 ms
+    late, and a second STALE_INPUT after the reset would then be real.)"""
     import threading
     import time
 
@@ -243,12 +244,12 @@ def test_compiled_reset_after_an_assistance_fault_holds(tmp_path):
 
     clock = MonotonicClock()
     t, e, a = synthetic_gait(0.0, 2.5)
-    keep = ~((t >= 0.6) & (t < 0.7))  # the angle stream's pause
+    keep = ~((t >= 0.6) & (t < 0.9))  # the angle stream's pause
     emg = ScriptedSource("emg", EMG_NAMES, 100.0, t.copy(), e, clock)
     ang = ScriptedSource("ang", ANGLE_NAMES, 100.0, t[keep].copy(), a[keep], clock)
     assistance = components.build_assistance(
         DOF_NAMES, support_ratio=0.5, limit=40.0, rate_limit=1000.0, period=1e-3,
-        max_input_age=0.03,
+        max_input_age=0.15,
     )  # fmt: skip
     loop = RealtimeLoop(
         emg_source=emg,
@@ -258,20 +259,20 @@ def test_compiled_reset_after_an_assistance_fault_holds(tmp_path):
         assistance=assistance,
         clock=clock,
         config=LoopConfig(command_path="compiled", discard_backlog=False),
-        safety=SafetyConfig(watchdog_s=0.3, max_dropped_samples=20),
+        safety=SafetyConfig(watchdog_s=0.6, max_dropped_samples=40),
         recorder=RecordingWriter(tmp_path / "rec", {"support_ratio": 0.5}),
     )
     t0 = clock.now() + 0.1
     emg.times += t0
     ang.times += t0
-    threading.Timer(max(t0 + 1.0 - clock.now(), 0.0), loop.request_reset).start()
-    rep = loop.run(duration=t0 + 1.6 - time.monotonic())
+    threading.Timer(max(t0 + 1.3 - clock.now(), 0.0), loop.request_reset).start()
+    rep = loop.run(duration=t0 + 2.0 - time.monotonic())
     causes = [(f.cause, f.detail) for f in rep.faults]
     assert causes == [(FaultCause.ASSISTANCE, "ankle_angle_r: STALE_INPUT")], causes
-    assert rep.faults[0].time == pytest.approx(t0 + 0.6 + 0.03, abs=0.03)
+    assert rep.faults[0].time == pytest.approx(t0 + 0.6 + 0.15, abs=0.05)
     assert rep.resets == 1
     assert not rep.tripped_at_end  # the reset held
     cmd = read_recording(tmp_path / "rec")["command"]
-    after = (cmd.clock > t0 + 1.1) & (cmd.clock < t0 + 1.5)
+    after = (cmd.clock > t0 + 1.4) & (cmd.clock < t0 + 1.9)
     # assisting again (ticks are missed on a loaded machine: not counted here)
     assert after.sum() > 50 and np.all(cmd.values[after, 0] != 0.0)
