@@ -113,13 +113,31 @@ def run_command(
         ..., "--angle-stream", help="Name of the LSL joint-angle stream."
     ),
     angle_type: str = typer.Option("MoCap", "--angle-type", help="LSL type of the angle stream."),
+    emg_source_id: str | None = typer.Option(
+        None, "--emg-source-id", help="Source id of the EMG stream, when several share its name."
+    ),
+    angle_source_id: str | None = typer.Option(
+        None,
+        "--angle-source-id",
+        help="Source id of the angle stream, when several share its name.",
+    ),
     support_ratio: float = typer.Option(
         0.0,
         "--support-ratio",
         help="Assistance = ratio × biological torque (0..1). 0 (default) commands zero: a dry run.",
     ),
-    limit: float = typer.Option(40.0, "--limit", help="|command| bound in N·m (≤ 100)."),
-    rate_limit: float = typer.Option(1000.0, "--rate-limit", help="|d command/dt| bound, N·m/s."),
+    limit: float | None = typer.Option(
+        None,
+        "--limit",
+        help="|command| bound in N·m (≤ 100; default 40, or the --safety file's limit_nm; with "
+        "both, the smaller is used).",
+    ),
+    rate_limit: float | None = typer.Option(
+        None,
+        "--rate-limit",
+        help="|d command/dt| bound, N·m/s (≤ 10000; default 1000, or the --safety file's "
+        "rate_limit_nm_s; with both, the smaller is used).",
+    ),
     record: Path | None = typer.Option(
         None, "--record", help="Record everything into this new folder."
     ),
@@ -191,19 +209,74 @@ def run_command(
     --simulate-actuator, PREFIX_actuator. Ctrl-C or SIGTERM ramp the command to zero and
     close; r + Enter (or SIGUSR1) resets a latched fault once its cause is gone.
     """
+    options = dict(locals())
+    # A reset asked for (kill -USR1) before the loop runs has nothing to reset; SIGUSR1's
+    # default action would end the program. The loop installs its own handler while it runs.
+    previous_usr1 = _ignore_early_resets()
+    try:
+        _run(**options)
+    finally:
+        if previous_usr1 is not None:
+            signal.signal(signal.SIGUSR1, previous_usr1)
+
+
+def _ignore_early_resets() -> Any:
+    if not hasattr(signal, "SIGUSR1") or threading.current_thread() is not threading.main_thread():
+        return None
+
+    def early(signum: int, frame: object) -> None:
+        log.warning("fault reset asked for (SIGUSR1) before the loop runs: nothing to reset")
+
+    return signal.signal(signal.SIGUSR1, early)
+
+
+def _run(
+    *,
+    subject: Path,
+    emg_stream: str,
+    angle_stream: str,
+    angle_type: str,
+    emg_source_id: str | None,
+    angle_source_id: str | None,
+    support_ratio: float,
+    limit: float | None,
+    rate_limit: float | None,
+    record: Path | None,
+    exo_condition: str | None,
+    name: str | None,
+    duration: float | None,
+    simulate_actuator: bool,
+    actuator_config: Path | None,
+    assist: str | None,
+    model_rate: float,
+    rate: float,
+    emg_input: str,
+    emg_map: str | None,
+    angle_map: str | None,
+    angle_units: str,
+    safety_file: Path | None,
+    outlet_prefix: str,
+    realtime: bool,
+    cpu: int | None,
+    command_path: str,
+    resolve_timeout: float,
+    json_out: bool,
+) -> None:
+    """The body of ``nmbc run`` (see :func:`run_command`)."""
     from nmbc.runtime import components
     from nmbc.runtime.clock import MonotonicClock, realtime_priority
     from nmbc.runtime.loop import LoopConfig, RealtimeLoop
     from nmbc.runtime.lsl import open_sink, open_source
     from nmbc.runtime.recording import RecordingWriter
-    from nmbc.runtime.safety import SafetyConfig, load_safety_config
+    from nmbc.runtime.safety import SafetyConfig, effective_safety_config, load_safety_config
 
     _check_range(support_ratio, 0.0, 1.0, "--support-ratio")
     if command_path not in ("auto", "compiled", "python"):
         raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
-    _check_range(limit, 1e-9, 100.0, "--limit", " N·m")
+    if limit is not None:
+        _check_range(limit, 1e-9, 100.0, "--limit", " N·m")
     _check_range(rate, 1.0, 10000.0, "--rate", " Hz")
-    if not (math.isfinite(rate_limit) and rate_limit > 0):
+    if rate_limit is not None and not (math.isfinite(rate_limit) and rate_limit > 0):
         raise ConfigError(f"--rate-limit must be a positive number of N·m/s, got {rate_limit:g}")
     if not (math.isfinite(model_rate) and 0 <= model_rate <= rate):
         raise ConfigError(
@@ -217,13 +290,29 @@ def run_command(
         raise ConfigError(f"--duration must be a positive number of seconds, got {duration:g}")
     if not subject.is_file():
         raise ConfigError(f"{subject}: subject file not found")
+    if record is not None:
+        RecordingWriter.check_new(record)  # now, not after the model is built and compiled
     exo = exo_condition or ("assisted" if support_ratio > 0 else "non-assisted")
     if exo not in ("assisted", "non-assisted"):
         raise ConfigError(f"--exo-condition must be assisted or non-assisted, got {exo!r}")
     emg_rename = _parse_map(emg_map, "--emg-map")
     angle_rename = _parse_map(angle_map, "--angle-map")
     base = load_safety_config(safety_file) if safety_file else SafetyConfig()
-    safety = base.model_copy(update={"limit_nm": limit, "rate_limit_nm_s": rate_limit})
+    # The most restrictive of the file and the options (docs/runtime.md, *Safety*), validated.
+    safety, safety_from = effective_safety_config(
+        base,
+        file=str(safety_file) if safety_file else None,
+        limit_nm=limit,
+        rate_limit_nm_s=rate_limit,
+    )
+    limit, rate_limit = safety.limit_nm, safety.rate_limit_nm_s
+    safety_report = {
+        k: {"value": v.value, "from": v.source, **({"note": v.overruled} if v.overruled else {})}
+        for k, v in safety_from.items()
+    }
+    for key, src in safety_from.items():
+        if src.overruled:
+            log.warning("%s = %g from %s (%s)", key, src.value, src.source, src.overruled)
     period = 1.0 / rate
 
     # The stages first: without them there is nothing to run (and no stand-in).
@@ -257,6 +346,7 @@ def run_command(
         else None
     )
 
+    log.info("resolving the EMG stream %s", emg_stream)
     emg = open_source(
         emg_stream,
         stream_type="EMG",
@@ -264,12 +354,19 @@ def run_command(
         mapping=emg_rename,
         kind="emg",
         timeout=resolve_timeout,
+        source_id=emg_source_id,
+        source_id_option="--emg-source-id",
     )
     kind = emg_input
     if kind == "auto":
-        kind = emg.description.extra.get("processing", "raw")
-        if kind not in ("raw", "envelope"):
-            kind = "raw"
+        tag = emg.description.extra.get("processing")
+        kind = tag if tag in ("raw", "envelope") else "raw"
+        if tag not in ("raw", "envelope") and not emg.nominal_rate >= 500.0:
+            raise ConfigError(
+                f"EMG stream '{emg_stream}' ({emg.nominal_rate:g} Hz) does not say whether it "
+                "carries raw EMG or envelopes (no desc/nmbc/processing), and raw EMG needs at "
+                "least 500 Hz: pass --emg-input envelope if it carries envelopes"
+            )
     stage = components.build_emg_stage(subj, emg.channel_names, emg.nominal_rate, kind)
     coords = tuple(dict.fromkeys([*model.coordinate_names, *(dofs if actuator else ())]))
     angles = open_source(
@@ -280,6 +377,8 @@ def run_command(
         kind="angles",
         angle_units=None if angle_units == "auto" else angle_units,
         timeout=resolve_timeout,
+        source_id=angle_source_id,
+        source_id_option="--angle-source-id",
     )
     bio_sink = open_sink(f"{outlet_prefix}_torque_biological", model.dof_names)
     cmd_sink = open_sink(f"{outlet_prefix}_command", dofs, nominal_rate=rate)
@@ -300,6 +399,7 @@ def run_command(
                 "rate_hz": rate,
                 "model_rate_hz": model_rate or None,
                 "safety": safety.model_dump(),
+                "safety_from": safety_report,
                 "argv": sys.argv,
             },
         )
@@ -336,10 +436,19 @@ def run_command(
             log.info("loop thread: %s", done)
         report = _run_with_status(loop, duration, dofs, support_ratio, live=not json_out)
     report.extra["priority"] = ", ".join(granted) or "normal"
+    report.extra["safety"] = safety_report
     if json_out:
         print_json(report.to_dict())
     else:
         _print_report(report)
+        console.print(
+            "limits: "
+            + ", ".join(
+                f"{key} {v['value']:g} ({v['from']}{'; ' + v['note'] if 'note' in v else ''})"
+                for key, v in safety_report.items()
+            ),
+            highlight=False,
+        )
         if report.missed_fraction > 0.01 and not any("FIFO" in g for g in granted):
             console.print(
                 "[yellow]more than 1 % of deadlines missed[/] at normal priority: on a busy "
@@ -477,7 +586,11 @@ def export_command(
     conditions: Path | None = typer.Option(
         None, "--conditions", help="Conditions CSV (start_s,end_s,label,kind) to put beside it."
     ),
-    verify: bool = typer.Option(False, "--verify", help="Check every record's checksum."),
+    verify: bool = typer.Option(
+        True,
+        "--verify/--no-verify",
+        help="Check every record's checksum (default; --no-verify: the last 64 per stream).",
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Export a recording to OpenSim .sto files and recording.toml, as `nmbc analyze` reads them.

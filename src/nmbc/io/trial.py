@@ -43,6 +43,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from nmbc.errors import ConfigError, DataError
+from nmbc.io.plausibility import check_trial, check_trial_tables
 from nmbc.io.sto import Table, is_speed_label, read_table
 
 __all__ = [
@@ -602,6 +603,7 @@ def load_trial(
                 t = t.select([lab for lab in t.labels if lab not in speeds])
         tables[k] = _renamed(t, renames.get(k, {}), k)
     _check_envelopes(tables["emg"])
+    check_trial_tables(tables)  # plausible numbers, named by file, column and row
 
     start = max(t.time[0] for t in tables.values())
     end = min(t.time[-1] for t in tables.values())
@@ -650,6 +652,7 @@ def load_trial(
     )
     if spec is not None and spec.windowed:
         trial = trial.window(spec.start, spec.end, file_time=spec.file_time, strict=True)
+    check_trial(trial)
     return trial
 
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from nmbc.errors import ConfigError
 from nmbc.runtime import _kernels
@@ -126,6 +127,10 @@ class LoopConfig:
         While the command thread spins before a deadline it runs the model's step on the
         last frame, uncommitted, this often (0: never): a step whose code and data were last
         used a frame (10 ms) before took 3-8 times as long on the shared VM.
+    linger_s
+        When the run ends, the command outlet keeps publishing (the ramp to zero, then zeros)
+        this long before the outlets close, so that subscribers receive the zero (liblsl drops
+        what it has not sent when an outlet is destroyed).
     """
 
     rate_hz: float = 1000.0
@@ -142,8 +147,11 @@ class LoopConfig:
     compiled_spin_s: float = 500e-6
     compiled_model: bool = True
     compiled_model_warm_s: float = 50e-6
+    linger_s: float = 0.2
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.linger_s) and 0.0 <= self.linger_s <= 5.0):
+            raise ConfigError(f"linger_s must be between 0 and 5 s, got {self.linger_s}")
         if not (math.isfinite(self.compiled_model_warm_s) and self.compiled_model_warm_s >= 0):
             raise ConfigError(
                 f"compiled_model_warm_s must be a number >= 0, got {self.compiled_model_warm_s}"
@@ -284,6 +292,26 @@ class LoopReport:
         }
 
 
+def _validated(safety: SafetyConfig | None) -> SafetyConfig:
+    """The settings validated again: ``model_copy(update=...)`` skips pydantic's checks, and a
+    limit or threshold out of its bounds must not reach the guard that way."""
+    if safety is None:
+        return SafetyConfig()
+    try:
+        return SafetyConfig.model_validate(safety.model_dump())
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(x) for x in first["loc"])
+        raise ConfigError(
+            f"safety settings: {loc}: {first['msg']} (got {first.get('input')!r})"
+        ) from None
+
+
+def _events_of(source: Any) -> list[Any]:
+    events = getattr(source, "events", None)
+    return events if isinstance(events, list) else []
+
+
 def _index(wanted: tuple[str, ...], have: tuple[str, ...], what: str, where: str) -> np.ndarray:
     missing = [w for w in wanted if w not in have]
     if missing:
@@ -347,7 +375,7 @@ class RealtimeLoop:
         self.assistance = assistance
         self.clock: Clock = clock or MonotonicClock()
         self.config = config or LoopConfig()
-        self.safety_config = safety or SafetyConfig()
+        self.safety_config = _validated(safety)
         self.biological_sink = biological_sink
         self.command_sink = command_sink
         self.actuator = actuator
@@ -398,6 +426,10 @@ class RealtimeLoop:
             angle_source.nominal_rate,
             kind="angles",
         )
+        # Connection events of the sources (LslSource.events; doubles have none).
+        # (The sources' own lists: a source appends, the loop takes out.)
+        self._emg_events: list[Any] = _events_of(emg_source)
+        self._angle_events: list[Any] = _events_of(angle_source)
         self._rec: dict[str, StreamRecorder] = {}
         if recorder is not None:
             self._open_recording(recorder)
@@ -602,6 +634,8 @@ class RealtimeLoop:
         safety = self.safety
         # 1. EMG in, EMG stage.
         vals, ts = self.emg_source.pull()
+        if self._emg_events:
+            self._source_events(self.emg_source.name, self._emg_events, now)
         if ts.shape[0]:
             if "emg" in self._rec:
                 self._rec["emg"].append_chunk(ts, now, vals)
@@ -625,6 +659,8 @@ class RealtimeLoop:
                     self._exc_head = h
         # 2. Angles in.
         vals, ts = self.angle_source.pull()
+        if self._angle_events:
+            self._source_events(self.angle_source.name, self._angle_events, now)
         if ts.shape[0]:
             if "angles" in self._rec:
                 self._rec["angles"].append_chunk(ts, now, vals)
@@ -706,6 +742,18 @@ class RealtimeLoop:
                 self.actuator_sink.push(measured, t_pub)
             if "actuator" in self._rec:
                 self._rec["actuator"].append(t_pub, t_pub, measured)
+
+    def _source_events(self, name: str, events: list[Any], now: float) -> None:
+        """A source's connection events (``LslSource.events``) → faults: a reconnection lost
+        samples and may be another device; one refused leaves the stream silent."""
+        while events:
+            ev = events.pop(0)
+            cause = (
+                FaultCause.STREAM_RECONNECTED
+                if ev.kind == "reconnected"
+                else FaultCause.STREAM_CHANGED
+            )
+            self.safety.trip(now, cause, name, ev.detail)
 
     def _stage_failed(self, now: float, stage: str, err: Exception, sample_time: float | None):
         if stage not in self._stage_errors_logged:
@@ -1391,7 +1439,10 @@ class RealtimeLoop:
                             fault_reported = False
                     if not stop_flagged:
                         self.safety.watchdog(now)
-                    code = int(i_[cmdk.I_FAULT])
+                    # While a reset waits for the kernel, I_FAULT still holds the fault it
+                    # clears: read now, it would re-latch the command at the reset's time.
+                    # The kernel clears I_FAULT before I_RESET (x86-64 keeps that order).
+                    code = int(i_[cmdk.I_FAULT]) if i_[cmdk.I_RESET] == 0 else 0
                     if code and not fault_reported:
                         side, kind = divmod(code, 16)
                         self.safety.trip(
@@ -1491,11 +1542,44 @@ class RealtimeLoop:
         self.safety.restart(self.clock.now(), forget_time_stamps=discarded > 0)
         return discarded
 
+    def _linger(self) -> None:
+        """Keep publishing the command, ramping on to zero, then zeros, for ``linger_s`` (and
+        until it is zero) before the outlets close.
+
+        liblsl sends samples from a queue of its own: an outlet destroyed right after its last
+        push drops what is still queued, and subscribers were left with the ramp's last values
+        (−16, −23, −3.9 N·m) instead of zero. liblsl cannot say when its queue is empty; a
+        subscriber that is connected receives the zeros within milliseconds, and 200 ms of them
+        leave it far more than that. The samples are recorded as they are published.
+        """
+        sink = self.command_sink
+        if sink is None:
+            return
+        clock = self.clock
+        t_next = clock.now()
+        end = t_next + self.config.linger_s
+        # The guard reaches zero within limit / rate_limit (100 s at worst): wait no longer.
+        give_up = end + self.safety_config.limit_nm / self.safety_config.rate_limit_nm_s
+        rec = self._rec.get("command")
+        while True:
+            cmd = self.guard.step(self._zero_target, zero=True)
+            t_pub = clock.now()
+            try:
+                sink.push(cmd, t_pub)
+            except Exception:  # a broken outlet must not hide the report
+                log.exception("publishing the final zero command failed")
+                return
+            if rec is not None:
+                rec.append(t_pub, t_pub, cmd)
+            if (t_pub >= end and self.guard.at_zero) or t_pub >= give_up:
+                return
+            t_next += self.period
+            clock.sleep_until(t_next)
+
     def _close(self) -> None:
-        # A last zero command, then release everything; errors here must not hide the report.
-        if self.command_sink is not None and self.guard.at_zero:
-            with contextlib.suppress(Exception):
-                self.command_sink.push(self.guard.command, self.clock.now())
+        # Zeros for a while (see _linger), then release everything; errors here must not hide
+        # the report.
+        self._linger()
         for obj in (
             self.command_sink,
             self.biological_sink,

@@ -32,33 +32,30 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from nmbc._files import read_text
 from nmbc.errors import ConfigError
+from nmbc.io.plausibility import JOINT_RANGES_DEG
 from nmbc.runtime import _kernels as K  # noqa: N812
 
 __all__ = [
+    "ACTUATOR_LIMIT_NM",
     "DEFAULT_ANGLE_RANGES_DEG",
+    "MAX_RATE_LIMIT_NM_S",
     "CommandGuard",
     "Fault",
     "FaultCause",
     "SafetyConfig",
     "SafetyMonitor",
+    "SafetySource",
+    "effective_safety_config",
     "load_safety_config",
 ]
 
 log = logging.getLogger(__name__)
 
-# Generous physical bounds per coordinate (side suffix removed), in degrees. They catch garbage
-# (a sensor glitch, degrees sent as radians), not unusual movement; both knee sign conventions
-# (gait2392: flexion negative, Rajagopal: positive) fit inside.
-DEFAULT_ANGLE_RANGES_DEG: dict[str, tuple[float, float]] = {
-    "ankle_angle": (-60.0, 60.0),
-    "subtalar_angle": (-45.0, 45.0),
-    "mtp_angle": (-60.0, 90.0),
-    "knee_angle": (-140.0, 140.0),
-    "hip_flexion": (-60.0, 140.0),
-    "hip_adduction": (-50.0, 50.0),
-    "hip_rotation": (-60.0, 60.0),
-}
+# Generous physical bounds per coordinate (side suffix removed), in degrees: the ranges the
+# offline readers call plausible (nmbc.io.plausibility), so a file and a stream are judged alike.
+DEFAULT_ANGLE_RANGES_DEG: dict[str, tuple[float, float]] = dict(JOINT_RANGES_DEG)
 _FALLBACK_RANGE_DEG = (-180.0, 180.0)
 
 
@@ -79,6 +76,9 @@ class FaultCause(StrEnum):
     ASSISTANCE = "assistance_fault"
     STAGE_ERROR = "stage_error"
     OPERATOR = "operator"
+    STREAM_RECONNECTED = "stream_reconnected"
+    STREAM_CHANGED = "stream_changed"
+    RATE_MISMATCH = "rate_mismatch"
 
 
 # Faults that describe a condition which can persist; a reset is refused while one is present.
@@ -90,6 +90,7 @@ _CONDITIONS = {
     FaultCause.EMG_SATURATED,
     FaultCause.EMG_DISCONNECTED,
     FaultCause.ESTIMATE_NONFINITE,
+    FaultCause.RATE_MISMATCH,
 }
 
 
@@ -133,20 +134,32 @@ class Fault:
         }
 
 
+#: The actuator's own torque limit (N·m): no setting may command more.
+ACTUATOR_LIMIT_NM = 100.0
+#: Largest rate limit a setting may give (N·m/s): 10 N·m per 1 ms tick, the actuator's whole
+#: range in 20 ms. A rate limit is a safety setting only if it is finite.
+MAX_RATE_LIMIT_NM_S = 10000.0
+
+
 class SafetyConfig(BaseModel):
     """Safety settings (the ``[safety]`` file given to ``nmbc run --safety``).
 
     Units are in the field names; angles are in degrees here because people write them so.
+    Every setting has finite bounds (NaN and infinity are refused): a file must not be able to
+    switch a check off by making its threshold unreachable.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     schema_version: int = Field(1, ge=1, le=1)
-    limit_nm: float = Field(40.0, gt=0.0, le=100.0, description="|command| bound, N·m")
-    rate_limit_nm_s: float = Field(1000.0, gt=0.0, description="|d command / dt| bound, N·m/s")
-    watchdog_s: float = Field(0.05, gt=0.0, description="an input silent this long trips")
+    limit_nm: float = Field(40.0, gt=0.0, le=ACTUATOR_LIMIT_NM, description="|command| bound, N·m")
+    rate_limit_nm_s: float = Field(
+        1000.0, gt=0.0, le=MAX_RATE_LIMIT_NM_S, description="|d command / dt| bound, N·m/s"
+    )
+    # The assistance refuses estimates older than this too (nmbc run): a stride is about 1 s.
+    watchdog_s: float = Field(0.05, gt=0.0, le=1.0, description="an input silent this long trips")
     max_dropped_samples: int = Field(
-        0, ge=0, description="missing samples tolerated in one gap of a regular stream"
+        0, ge=0, le=1000, description="missing samples tolerated in one gap of a regular stream"
     )
     gap_tolerance: float = Field(
         0.5, gt=0.0, lt=1.0, description="timing jitter allowed, as a fraction of a period"
@@ -156,23 +169,44 @@ class SafetyConfig(BaseModel):
         description="allowed range per coordinate (or per coordinate without _r/_l), degrees",
     )
     emg_full_scale: float | None = Field(
-        None, gt=0.0, description="amplifier full scale in the raw stream's units (saturation)"
+        None,
+        gt=0.0,
+        le=1e9,
+        description="amplifier full scale in the raw stream's units (saturation)",
     )
-    saturation_s: float = Field(0.02, gt=0.0, description="at full scale this long trips")
-    max_excitation: float = Field(2.0, gt=0.0, description="excitation above this is saturation")
-    flat_s: float = Field(0.25, gt=0.0, description="a channel unchanged this long trips")
-    flat_tolerance: float = Field(0.0, ge=0.0, description="change at or below this is no change")
+    saturation_s: float = Field(0.02, gt=0.0, le=1.0, description="at full scale this long trips")
+    max_excitation: float = Field(
+        2.0, gt=0.0, le=10.0, description="excitation above this is saturation"
+    )
+    flat_s: float = Field(0.25, gt=0.0, le=10.0, description="a channel unchanged this long trips")
+    flat_tolerance: float = Field(
+        0.0, ge=0.0, le=1e9, description="change at or below this is no change"
+    )
+    # A stream's rate is measured by arrival over windows of this length: liblsl delivers in
+    # bursts, and time stamps cannot tell (a driver stamping chunks with the declared rate
+    # makes them agree with it whatever the real rate). 20 % catches a stream declared at half
+    # or twice its rate; a few % of burstiness over 2 s under load does not trip it.
+    rate_window_s: float = Field(
+        2.0, ge=0.5, le=60.0, description="window over which a stream's rate is measured, s"
+    )
+    rate_tolerance: float = Field(
+        0.2, gt=0.0, le=0.5, description="measured vs declared rate, relative difference"
+    )
     # The EMG-driven model (CEINMS-RT's calibrated subject, walk36 at 100 Hz) steps by up to
     # 50 N·m between frames at a few instants; inverse dynamics by up to 12 N·m. 75 N·m catches
     # glitches, not walking. The command's rate limit bounds what any step can do anyway.
-    estimate_jump_nm: float = Field(75.0, gt=0.0, description="torque step between estimates")
+    estimate_jump_nm: float = Field(
+        75.0, gt=0.0, le=1000.0, description="torque step between estimates"
+    )
 
     @field_validator("angle_ranges_deg")
     @classmethod
     def _ordered(cls, v: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
         for name, (lo, hi) in v.items():
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ValueError(f"range of '{name}' must be two finite numbers, low < high")
+            if not (math.isfinite(lo) and math.isfinite(hi) and -360.0 <= lo < hi <= 360.0):
+                raise ValueError(
+                    f"range of '{name}' must be two finite numbers, -360 <= low < high <= 360"
+                )
         return v
 
     def angle_range(self, coordinate: str) -> tuple[float, float]:
@@ -186,6 +220,83 @@ class SafetyConfig(BaseModel):
         return math.radians(lo), math.radians(hi)
 
 
+def _validation_message(exc: ValidationError, prefix: str = "") -> str:
+    first = exc.errors()[0]
+    loc = prefix + ".".join(str(x) for x in first["loc"])
+    return f"{loc}: {first['msg']} (got {first.get('input')!r})"
+
+
+@dataclass(frozen=True)
+class SafetySource:
+    """Where an effective safety setting came from (``nmbc run`` reports it)."""
+
+    value: float
+    source: str  # "default", "file" or the option's name
+    overruled: str = ""  # what was less restrictive and not used, for people
+
+
+def effective_safety_config(
+    base: SafetyConfig,
+    *,
+    file: str | None = None,
+    limit_nm: float | None = None,
+    rate_limit_nm_s: float | None = None,
+) -> tuple[SafetyConfig, dict[str, SafetySource]]:
+    """The safety settings a run uses: the most restrictive of the file's and the options'.
+
+    A safety file is what a lab writes once for a device and a person; an option given on
+    the command line may tighten it, never loosen it (a typo such as ``--limit 400`` must not
+    undo the file's ``limit_nm = 10``). The result is validated again as a whole.
+
+    Parameters
+    ----------
+    base
+        The file's settings (or the defaults when there is no file).
+    file
+        The file's name (``None``: no file, ``base`` holds the defaults).
+    limit_nm, rate_limit_nm_s
+        ``--limit`` and ``--rate-limit`` (``None``: not given).
+
+    Returns
+    -------
+    tuple
+        The validated settings, and for ``limit_nm`` and ``rate_limit_nm_s`` where their value
+        came from.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option and the bound it breaks.
+    """
+    given_in_file = set() if file is None else set(base.model_fields_set)
+    out: dict[str, Any] = base.model_dump()
+    sources: dict[str, SafetySource] = {}
+    for key, option, value in (
+        ("limit_nm", "--limit", limit_nm),
+        ("rate_limit_nm_s", "--rate-limit", rate_limit_nm_s),
+    ):
+        current = float(getattr(base, key))
+        origin = "file" if key in given_in_file else "default"
+        if value is None:
+            sources[key] = SafetySource(current, origin)
+            continue
+        try:
+            SafetyConfig.model_validate({key: value})
+        except ValidationError as exc:
+            raise ConfigError(f"{option}: {_validation_message(exc)}") from None
+        if origin == "file" and current <= value:
+            overruled = f"{option} {value:g} is less restrictive than {file}'s {current:g}"
+            sources[key] = SafetySource(current, "file", overruled)
+        else:
+            out[key] = float(value)
+            overruled = f"{file}'s {current:g} is less restrictive" if origin == "file" else ""
+            sources[key] = SafetySource(float(value), option, overruled)
+    try:
+        return SafetyConfig.model_validate(out), sources
+    except ValidationError as exc:  # pragma: no cover - each part was validated above
+        raise ConfigError(f"safety settings: {_validation_message(exc)}") from None
+
+
 def load_safety_config(path: str | PathLike[str]) -> SafetyConfig:
     """Read a safety TOML file (keys at top level or under ``[safety]``).
 
@@ -195,10 +306,9 @@ def load_safety_config(path: str | PathLike[str]) -> SafetyConfig:
         Naming the file, the field path and the bad value.
     """
     p = Path(path)
+    text = read_text(p, what="safety file", error=ConfigError, max_bytes=1024**2)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: safety file not found") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     if "safety" in data and isinstance(data["safety"], dict):
@@ -209,9 +319,7 @@ def load_safety_config(path: str | PathLike[str]) -> SafetyConfig:
     try:
         return SafetyConfig.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = prefix + ".".join(str(x) for x in first["loc"])
-        raise ConfigError(f"{p}: {loc}: {first['msg']} (got {first.get('input')!r})") from None
+        raise ConfigError(f"{p}: {_validation_message(exc, prefix)}") from None
 
 
 @dataclass
@@ -235,6 +343,8 @@ class _StreamState:
     aux: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     status: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
     n_active: int = 0  # channel conditions present now (angle range, saturation, flat)
+    rate_start: float = math.nan  # arrival time the current rate window started
+    rate_count: int = 0  # samples that arrived in it (after the one that started it)
 
     @property
     def last_time(self) -> float:
@@ -429,6 +539,8 @@ class SafetyMonitor:
         if n == 0:
             return np.ones(0, dtype=bool)
         cfg = self.config
+        if st.period > 0.0:
+            self._check_rate(st, n, now)
         st.last_receive = now
         st.n_samples += n
         if self._active:
@@ -457,6 +569,37 @@ class SafetyMonitor:
         if n_flagged or st.n_active or self._active:
             self._report(st, values, timestamps, flags, aux, status, now)
         return (flags & K.F_NONFINITE) == 0
+
+    def _check_rate(self, st: _StreamState, n: int, now: float) -> None:
+        """Samples by arrival over ``rate_window_s`` against the declared rate.
+
+        A window that holds a silence longer than the watchdog starts again (the silence is
+        a fault of its own); the chunk that starts a window is not counted in it.
+        """
+        cfg = self.config
+        start = st.rate_start
+        if start != start or now - st.last_receive > cfg.watchdog_s:
+            st.rate_start, st.rate_count = now, 0
+            return
+        st.rate_count += n
+        span = now - start
+        if span < cfg.rate_window_s:
+            return
+        declared = 1.0 / st.period
+        measured = st.rate_count / span
+        st.rate_start, st.rate_count = now, 0
+        if abs(measured / declared - 1.0) > cfg.rate_tolerance:
+            if (FaultCause.RATE_MISMATCH, st.name, None) not in self._active:
+                self.trip(
+                    now,
+                    FaultCause.RATE_MISMATCH,
+                    st.name,
+                    f"the stream declares {declared:g} Hz but delivers {measured:.0f} samples "
+                    f"per second (over {span:.1f} s): filters and checks designed for the "
+                    "declared rate are wrong; fix the stream's nominal rate",
+                )
+        elif self._active:
+            self._clear(FaultCause.RATE_MISMATCH, st.name)
 
     def _report(
         self,
@@ -677,6 +820,7 @@ class SafetyMonitor:
                 st.state[K.S_LAST_TIME] = np.nan
             if st.last_receive == st.last_receive:
                 st.last_receive = now
+            st.rate_start, st.rate_count = math.nan, 0  # dropped samples are not a rate
 
     def arm(self, now: float) -> None:
         """Start the watchdog for streams that have not sent anything yet (from ``now``)."""
