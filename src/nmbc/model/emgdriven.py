@@ -320,16 +320,29 @@ class EmgDrivenModel:
 
     # -- inputs ------------------------------------------------------------------------------
 
-    def channel_excitations(self, emg: Signals) -> np.ndarray:
+    def channel_excitations(self, emg: Signals, time: np.ndarray | None = None) -> np.ndarray:
         """Channel excitations ``(n_frames, n_channels)``: envelope ÷ MVC peak.
 
         Negative samples are set to 0 (``[emg] below_zero = "clip"``, the default) or kept;
-        samples above 1 are kept or clipped (``above_one``); both are logged.
+        with ``[emg] floor_rise`` set, each channel's running floor is subtracted
+        (:func:`nmbc.muscle._kernels._emg_floor`: it follows every drop at once and rises at most
+        ``floor_rise`` per second, so a constant offset of the recording is removed from the
+        first quiet phase on); then samples above 1 are kept or clipped (``above_one``). The
+        streaming stepper applies the same steps in the same order.
+
+        Parameters
+        ----------
+        emg
+            The envelopes (every subject channel).
+        time
+            Frame times, s (needed only with ``floor_rise``).
 
         Raises
         ------
         DataError
             If a channel is missing from the trial (named with its file).
+        ConfigError
+            With ``floor_rise`` set and no ``time``.
         """
         env = emg.select(self.channel_names)
         x = env / self.subject.mvc()[None, :]
@@ -344,6 +357,13 @@ class EmgDrivenModel:
         settings = self.subject.data.emg
         if settings.below_zero == "clip":
             x = np.maximum(x, 0.0)
+        rise = settings.floor_rise
+        if rise is not None:
+            if time is None or np.shape(time) != (x.shape[0],):
+                raise ConfigError(
+                    "[emg] floor_rise needs the frame times of the envelopes (time=...)"
+                )
+            x = x - emg_floor(time, x, float(rise))
         above = x > 1.0
         if above.any():
             counts = {self.channel_names[c]: int(n) for c, n in enumerate(above.sum(0)) if n}
@@ -353,9 +373,9 @@ class EmgDrivenModel:
                 x = np.minimum(x, 1.0)
         return x
 
-    def muscle_excitations(self, emg: Signals) -> np.ndarray:
+    def muscle_excitations(self, emg: Signals, time: np.ndarray | None = None) -> np.ndarray:
         """Muscle excitations ``(n_frames, n_muscles)`` (mean of each muscle's channels)."""
-        return self.channel_excitations(emg) @ self.subject.mixing().T
+        return self.channel_excitations(emg, time) @ self.subject.mixing().T
 
     def _poses(self, angles: Signals) -> np.ndarray:
         return np.ascontiguousarray(angles.select(self.coordinate_names), dtype=float)
@@ -403,7 +423,7 @@ class EmgDrivenModel:
             Raise :class:`EquilibriumError` if any frame fell back to the stiff tendon (by
             default such frames are flagged in ``Estimate.status`` and logged).
         """
-        exc = self.muscle_excitations(trial.emg)
+        exc = self.muscle_excitations(trial.emg, trial.time)
         lengths, ma, oor, dr = self.kinematics(trial.angles, slopes=stiffness)
         return self.estimate_kinematics(
             trial.time,
@@ -509,7 +529,7 @@ class EmgDrivenModel:
 
     def prepare(self, trial: Trial, stiffness: bool = False) -> PreparedTrial:
         """Excitations, lengths and moment arms of a trial, computed once (see :meth:`forces`)."""
-        exc = self.muscle_excitations(trial.emg)
+        exc = self.muscle_excitations(trial.emg, trial.time)
         lengths, ma, oor, dr = self.kinematics(trial.angles, slopes=stiffness)
         tq = None
         if trial.torques is not None:
@@ -583,6 +603,17 @@ class EmgDrivenModel:
         return ModelStepper(self, min_dt=min_dt, stiffness=stiffness)
 
 
+def emg_floor(time: np.ndarray, excitations: np.ndarray, rise: float) -> np.ndarray:
+    """Running floor of each column of ``excitations`` ``(n_frames, n_channels)`` over ``time``
+    (s): ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} + rise · Δt)``; ``rise`` in excitation per s."""
+    x = np.ascontiguousarray(np.asarray(excitations, dtype=float).T)
+    t = np.ascontiguousarray(time, dtype=float)
+    out = np.empty_like(x)
+    for c in range(x.shape[0]):
+        kern._emg_floor(t, x[c], rise, out[c])
+    return out.T
+
+
 def _shaped(values, shape: tuple[int, ...], what: str) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.shape != shape:
@@ -635,6 +666,7 @@ class ModelState:
     history_t: np.ndarray
     trace_t: np.ndarray
     trace_l: np.ndarray
+    emg_floor: np.ndarray | None = None  # per channel (``[emg] floor_rise``), NaN: not started
 
 
 @dataclass(frozen=True)
@@ -749,6 +781,8 @@ class ModelStepper:
         nb = self._bx.shape[1]
         emg = model.subject.data.emg
         clip = (1 if emg.below_zero == "clip" else 0) | (2 if emg.above_one == "clip" else 0)
+        if emg.floor_rise is not None:
+            clip |= 4
         # Every block lives in one float and one int buffer (see _model_step_packed); the
         # attributes below are views on them.
         fblocks = [
@@ -759,7 +793,7 @@ class ModelStepper:
             (kern.H_F_HT, (size,)), (kern.H_F_TRT, (kern.TRACE_SIZE,)),
             (kern.H_F_TRL, (n_m, kern.TRACE_SIZE)), (kern.H_F_SCR, (6, kern.TRACE_SIZE)),
             (kern.H_F_OUT, (kern.N_OUT, n_m)), (kern.H_F_TQ, (n_dof,)), (kern.H_F_L, (n_geo,)),
-            (kern.H_F_R, (n_geo, n_c)),
+            (kern.H_F_R, (n_geo, n_c)), (kern.H_F_FLOOR, (4, n_ch)),
         ]  # fmt: skip
         iblocks = [
             (kern.H_I_OPTS, self._opts.shape), (kern.H_I_SZ, self._sz.shape),
@@ -800,6 +834,10 @@ class ModelStepper:
         views[kern.H_I_DOF][:] = model._dof_coord
         views[kern.H_I_MASK][:] = model.subject.dof_mask()
         views[kern.H_I_CLIP][0] = clip
+        self._floor = views[kern.H_F_FLOOR]
+        self._floor_on = emg.floor_rise is not None
+        self._floor[0] = np.nan  # no committed frame yet: the first one starts the floor
+        self._floor[2] = 0.0 if emg.floor_rise is None else float(emg.floor_rise)
         self._S = views[kern.H_F_S]
         self._S_new = views[kern.H_F_SNEW]
         self._ring = views[kern.H_I_RING]
@@ -926,6 +964,8 @@ class ModelStepper:
             self._S, self._S_new, self._ring, self._hist_u, self._hist_t, self._tr_t, self._tr_l,
             self._pending, self._out, bool(self._opts[kern.O_CEINMS] == 1),
         )  # fmt: skip
+        if self._floor_on:
+            self._floor[0] = self._floor[1]
         self._time = self._pending
         self._pending = None
 
@@ -981,7 +1021,7 @@ class ModelStepper:
         """The committed state (a copy)."""
         return ModelState(
             self._time, self._S.copy(), self._ring.copy(), self._hist_u.copy(),
-            self._hist_t.copy(), self._tr_t.copy(), self._tr_l.copy(),
+            self._hist_t.copy(), self._tr_t.copy(), self._tr_l.copy(), self._floor[0].copy(),
         )  # fmt: skip
 
     def reset(self, state: ModelState | None = None) -> None:
@@ -989,6 +1029,7 @@ class ModelStepper:
         if state is None:
             for a in (self._S, self._ring, self._hist_u, self._hist_t, self._tr_t, self._tr_l):
                 a[...] = 0
+            self._floor[0] = np.nan
             self._time = 0.0
         else:
             self._S[...] = state.muscles
@@ -997,5 +1038,6 @@ class ModelStepper:
             self._hist_t[...] = state.history_t
             self._tr_t[...] = state.trace_t
             self._tr_l[...] = state.trace_l
+            self._floor[0] = np.nan if state.emg_floor is None else state.emg_floor
             self._time = state.time
         self._pending = None

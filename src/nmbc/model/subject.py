@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from nmbc._toml import dumps_toml
 from nmbc.errors import ConfigError
 from nmbc.muscle.curves import ACTIVE_FORCE_LENGTH, FORCE_VELOCITY, PASSIVE_FORCE_LENGTH, CurveSet
+from nmbc.muscle._kernels import TENDON_STRAIN_AT_FMAX
 from nmbc.muscle.mtu import MuscleTendonOptions, MuscleTendonParams
 
 __all__ = [
@@ -50,9 +51,13 @@ PARAMETER_FIELDS = (
     "c1",
     "c2",
     "delay",
+    "tendon_strain_at_fmax",
 )
 
 SCHEMA_VERSION = 1
+
+#: Parameter fields a file may leave out (``None``), with the value the model then uses.
+_OPTIONAL = {"tendon_strain_at_fmax": TENDON_STRAIN_AT_FMAX}
 
 _STRICT = ConfigDict(extra="forbid", validate_assignment=True)
 
@@ -82,6 +87,12 @@ class MuscleEntry(BaseModel):
     c1: Finite = Field(default=-0.5, gt=-1, lt=1, description="neural recursion C1")
     c2: Finite = Field(default=-0.5, gt=-1, lt=1, description="neural recursion C2")
     delay: Finite = Field(default=0.0, ge=0, lt=0.5, description="electromechanical delay, s")
+    tendon_strain_at_fmax: Finite | None = Field(
+        default=None,
+        gt=0.005,
+        lt=0.3,
+        description="tendon strain at F_max (compliance); default: the generic curve's 3.30 %",
+    )
 
 
 class ModelSettings(BaseModel):
@@ -130,6 +141,13 @@ class EmgSettings(BaseModel):
         default="clip", description="negative envelope samples (filter undershoot)"
     )
     processing: dict[str, Any] = Field(default_factory=dict)
+    floor_rise: Finite | None = Field(
+        default=None,
+        gt=0,
+        le=1,
+        description="subtract each channel's running floor, rising at most this much "
+        "(excitation, i.e. fraction of mvc) per second; default: no floor subtraction",
+    )
 
 
 class CurvePoints(BaseModel):
@@ -282,7 +300,11 @@ class Subject:
     def params(self) -> MuscleTendonParams:
         """Per-muscle parameters in muscle order."""
         ms = list(self.data.muscles.values())
-        cols = {name: [getattr(m, name) for m in ms] for name in PARAMETER_FIELDS}
+        cols = {
+            name: [getattr(m, name) for m in ms] for name in PARAMETER_FIELDS if name not in _OPTIONAL
+        }
+        for name, default in _OPTIONAL.items():
+            cols[name] = [default if getattr(m, name) is None else getattr(m, name) for m in ms]
         return MuscleTendonParams.from_columns(self.muscle_names, **cols)
 
     def strength_groups(self) -> dict[str, tuple[str, ...]]:
@@ -340,9 +362,11 @@ class Subject:
         for i, (name, m) in enumerate(self.data.muscles.items()):
             if params.names[i] != name:
                 raise ConfigError(f"parameter order differs from the subject at '{name}'")
-            muscles[name] = m.model_copy(
-                update={f: float(getattr(params, f)[i]) for f in PARAMETER_FIELDS}
-            )
+            update = {f: float(getattr(params, f)[i]) for f in PARAMETER_FIELDS}
+            for f, default in _OPTIONAL.items():
+                if update[f] == default and getattr(m, f) is None:
+                    update[f] = None  # the generic value stays implicit (files unchanged)
+            muscles[name] = m.model_copy(update=update)
         return Subject.from_dict(
             {
                 **self.data.model_dump(exclude_none=True),

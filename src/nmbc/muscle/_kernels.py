@@ -43,7 +43,8 @@ P_STRENGTH = 6  # strength coefficient (scales F_max)
 P_C1 = 7  # neural recursion coefficient C1
 P_C2 = 8  # neural recursion coefficient C2
 P_DELAY = 9  # electromechanical delay, s
-N_PARAMS = 10
+P_TSTRAIN = 10  # tendon strain at F_max (compliance): the curve is read at ε · ε_ref / this
+N_PARAMS = 11
 
 # Integer options.
 O_TENDON = 0  # 0 stiff, 1 elastic (equilibrium by Brent)
@@ -83,6 +84,10 @@ TOE_SCALE = 0.06142
 TOE_RATE = 124.929
 JOIN_FORCE = TOE_SCALE * math.expm1(TOE_RATE * TOE_STRAIN)
 LINEAR_SLOPE = TOE_SCALE * TOE_RATE * math.exp(TOE_RATE * TOE_STRAIN)
+#: Strain at which the analytic tendon curve carries F_max (3.30 %), the reference of P_TSTRAIN:
+#: a unit with P_TSTRAIN = ε0 reads the tendon curve at ε · TENDON_STRAIN_AT_FMAX / ε0, i.e. its
+#: tendon is ε0 / 3.30 % times as compliant (the curve's shape kept, its strain axis stretched).
+TENDON_STRAIN_AT_FMAX = TOE_STRAIN + (1.0 - JOIN_FORCE) / LINEAR_SLOPE
 EPS = np.finfo(np.float64).eps
 
 
@@ -165,6 +170,15 @@ def _tendon_slope_n(eps, tmode, bx, cf, sz):
     if eps <= TOE_STRAIN:
         return TOE_SCALE * TOE_RATE * math.exp(TOE_RATE * eps)
     return LINEAR_SLOPE
+
+
+@jit(inline="always", error_model="numpy")
+def _strain_scale(strain_at_fmax):
+    """Factor on the tendon strain read by the curve, ``ε_ref / ε0`` (1 for the generic tendon;
+    exactly 1.0 when ``ε0`` is :data:`TENDON_STRAIN_AT_FMAX`; 1 for a non-positive ``ε0``)."""
+    if strain_at_fmax > 0.0:
+        return TENDON_STRAIN_AT_FMAX / strain_at_fmax
+    return 1.0
 
 
 @jit(inline="always", error_model="numpy")
@@ -458,14 +472,15 @@ def _stiff_length(lmt, a, lts, h, ceinms, shift):
 
 @jit(error_model="numpy")
 def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping, ceinms, tmode,
-                    sets, bx, cf, sz):  # fmt: skip
+                    sets, bx, cf, sz, tk=1.0):  # fmt: skip
     """Fibre length from the fibre-tendon force equilibrium: (length, status).
 
     The fibre velocity in the equilibrium is ``(l − l_prev)/dt`` (static, 0, on the first frame
     in nmbc mode). nmbc looks first in a narrow bracket around ``l_prev + v_prev dt`` and widens
     it toward the root (the residual falls as the fibre lengthens); CEINMS-RT mode uses CEINMS's
     fixed bracket. Either way Brent's method finds the root; if there is none in the full
-    bracket the stiff-tendon length is returned with ``ST_NO_BRACKET``.
+    bracket the stiff-tendon length is returned with ``ST_NO_BRACKET``. ``tk`` scales the strain
+    the tendon curve reads (:func:`_strain_scale`; 1: the generic tendon).
     """
     lopt_a = lopt * (sets[S_SHIFT] * (1.0 - a) + 1.0)
     x = lmt - lts
@@ -486,7 +501,7 @@ def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping,
     inv_dt = 1.0 / step if step > 0.0 else 0.0
     inv_lopt = 1.0 / lopt
     inv_lopt_a = 1.0 / lopt_a
-    inv_lts = 1.0 / lts
+    inv_lts = tk / lts  # the residual's strain is (l_t − L_slack)·inv_lts: the curve reads tk·ε
     inv_vl = 1.0 / (vmax * lopt)
     # Non-literal int64 (np.int64): a literal -1 makes numba compile _residual_k twice.
     ka = np.int64(-1)
@@ -667,7 +682,7 @@ _elastic_length_inline = jit(inline="always", error_model="numpy")(_elastic_leng
 
 @jit(inline="always", error_model="numpy")
 def _mtu_length(lmt, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damping, opts, sets,
-                bx, cf, sz):  # fmt: skip
+                bx, cf, sz, tk=1.0):  # fmt: skip
     """Fibre length of one unit at one frame (stiff geometry or elastic equilibrium).
 
     Returns
@@ -678,15 +693,16 @@ def _mtu_length(lmt, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damp
     if opts[O_TENDON] == 0:
         return _stiff_length(lmt, a, lts, h, ceinms, sets[S_SHIFT])
     return _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping, ceinms,
-                           opts[O_TENDON_CURVE], sets, bx, cf, sz)  # fmt: skip
+                           opts[O_TENDON_CURVE], sets, bx, cf, sz, tk)  # fmt: skip
 
 
 @jit(error_model="numpy")
 def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf,
-                sz):  # fmt: skip
+                sz, tk=1.0):  # fmt: skip
     """Force, tendon strain, pennation and MTU stiffness given fibre length and velocity.
 
-    The stiffness is computed only with ``opts[O_STIFFNESS] == 1`` (else NaN).
+    The stiffness is computed only with ``opts[O_STIFFNESS] == 1`` (else NaN). The returned
+    strain is the tendon's physical strain; the curve reads ``tk`` times it.
 
     Returns
     -------
@@ -708,7 +724,7 @@ def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, 
         force = 0.0
     elif elastic and status == ST_OK and opts[O_CEINMS] == 0:
         # At equilibrium the tendon force is the unit's force (never negative).
-        force = fmax_s * _tendon_force_n(eps, tmode, bx, cf, sz)
+        force = fmax_s * _tendon_force_n(tk * eps, tmode, bx, cf, sz)
     else:
         fv = _pc_value(bx, cf, sz, C_VELOCITY, vt)
         ff = (
@@ -739,7 +755,7 @@ def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, 
     )
     kf = fmax_s * (dff * c * c + ff * s * s / length)
     if elastic and status == ST_OK:
-        kt = fmax_s * _tendon_slope_n(eps, tmode, bx, cf, sz) / lts
+        kt = fmax_s * _tendon_slope_n(tk * eps, tmode, bx, cf, sz) * tk / lts
         k = kf * kt / (kf + kt) if (kf + kt) != 0.0 else 0.0
     else:
         k = kf
@@ -822,6 +838,7 @@ def _muscle_trajectory(
     lts = prm[P_LTS]
     h = prm[P_LOPT] * math.sin(prm[P_PENN])
     damping = prm[P_DAMP]
+    tk = _strain_scale(prm[P_TSTRAIN])
     ceinms = opts[O_CEINMS] == 1
     tt = np.empty(TRACE_SIZE)
     ll = np.empty(TRACE_SIZE)
@@ -849,7 +866,7 @@ def _muscle_trajectory(
             dt = time[0] if time[0] > 0.0 else 0.01  # CEINMS-RT measures the first step from 0
         length, st = _mtu_length(
             x, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damping, opts, sets, bx,
-            cf, sz,
+            cf, sz, tk,
         )  # fmt: skip
         if ceinms:
             # Spline through the last TRACE_SIZE (time, length) points, newest last.
@@ -865,7 +882,7 @@ def _muscle_trajectory(
         else:
             v = (length - l_prev) / dt if has_prev else 0.0
         force, eps, alpha, k = _mtu_output(
-            x, a, length, v, st, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf, sz
+            x, a, length, v, st, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf, sz, tk
         )
         out_force[i] = force
         out_length[i] = length
@@ -923,6 +940,22 @@ def _estimate_muscles(
             out_status[m],
         )
     return n_bad
+
+
+@jit(error_model="numpy")
+def _emg_floor(time, x, rise, out):
+    """Running floor of one channel's excitation: ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} +
+    rise · (t_n − t_{n−1}))`` (it follows every drop at once and rises at most ``rise`` per
+    second). The streaming step computes the same recursion frame by frame."""
+    b = math.nan
+    for i in range(time.shape[0]):
+        v = x[i]
+        if math.isnan(b):
+            b = v
+        else:
+            up = b + rise * (time[i] - time[i - 1])
+            b = v if v < up else up
+        out[i] = b
 
 
 @jit(error_model="numpy")
@@ -994,7 +1027,7 @@ N_OUT = 9
 @jit(error_model="numpy")
 def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, dt, t_now, P,
                 opts, sets, bx, cf, sz, S, ring, hist_u, hist_t, tr_t, tr_l, scratch, S_new,
-                out_torque, out, do_commit):  # fmt: skip
+                out_torque, out, do_commit, floor):  # fmt: skip
     """One frame of the EMG-driven model: excitations → activations → forces → joint torques.
 
     The committed state (``S``, ``ring``, histories, trace) is only read; the new state goes to
@@ -1005,7 +1038,11 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     ----------
     exc
         Channel envelopes ``(n_channels,)``, scaled by ``inv_mvc``. ``clip`` bit 1: negatives
-        set to 0; bit 2: values above 1 set to 1.
+        set to 0; bit 4: minus the channel's running floor (:func:`_emg_floor`); bit 2: values
+        above 1 set to 1 (in that order).
+    floor
+        ``(4, n_channels)``: committed floor (NaN before the first committed frame), tentative
+        floor, rise per second, and the channel excitations of this frame (scratch).
     W
         Channel → muscle mixing ``(n_muscles, n_channels)``; rows sum to 1.
     lengths, ma
@@ -1023,17 +1060,29 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     ceinms = opts[O_CEINMS] == 1
     n_bad = 0
     n_tr = ring[R_TIME_COUNT]
+    # Pass 0: channel excitations (the floor is updated once per channel and frame).
+    for c in range(n_ch):
+        x = exc[c] * inv_mvc[c]
+        if x < 0.0 and (clip & 1):
+            x = 0.0
+        if clip & 4:
+            b = floor[0, c]
+            if math.isnan(b):
+                b = x
+            else:
+                up = b + floor[2, c] * dt
+                b = x if x < up else up
+            floor[1, c] = b
+            x = x - b
+        if x > 1.0 and (clip & 2):
+            x = 1.0
+        floor[3, c] = x
     # Pass 1: excitations and activations.
     for m in range(n_m):
         e = 0.0
         for c in range(n_ch):
             if W[m, c] != 0.0:
-                x = exc[c] * inv_mvc[c]
-                if x < 0.0 and (clip & 1):
-                    x = 0.0
-                elif x > 1.0 and (clip & 2):
-                    x = 1.0
-                e += W[m, c] * x
+                e += W[m, c] * floor[3, c]
         out[X_EXCITATION, m] = e
         if P[P_DELAY, m] > 0.0:
             e = _delayed_from_ring(hist_u, hist_t, ring, m, t_now, e, P[P_DELAY, m])
@@ -1075,6 +1124,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         lts = P[P_LTS, m]
         h = lopt * math.sin(P[P_PENN, m])
         damping = P[P_DAMP, m]
+        tk = _strain_scale(P[P_TSTRAIN, m])
         if not (math.isfinite(x) and math.isfinite(a) and dt > 0.0):
             for r in range(N_OUT):
                 if r != X_ACTIVATION and r != X_EXCITATION:
@@ -1090,7 +1140,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         else:
             length, st = _elastic_length_inline(x, a, dt, l_prev, v_prev, has_prev, lopt, lts, h,
                                                 damping, ceinms, opts[O_TENDON_CURVE], sets, bx,
-                                                cf, sz)  # fmt: skip
+                                                cf, sz, tk)  # fmt: skip
         if ceinms:
             # Slope of the spline through the stored points and the new one (weights above).
             v = 0.0
@@ -1099,7 +1149,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         else:
             v = (length - l_prev) / dt if has_prev else 0.0
         force, eps, alpha, k = _mtu_output(x, a, length, v, st, fmax_s, lopt, lts, h, damping,
-                                           opts, sets, bx, cf, sz)  # fmt: skip
+                                           opts, sets, bx, cf, sz, tk)  # fmt: skip
         out[X_FORCE, m] = force
         out[X_LENGTH, m] = length
         out[X_VELOCITY, m] = v
@@ -1122,6 +1172,9 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         out_torque[j] = tq
     if do_commit:
         _commit(S, S_new, ring, hist_u, hist_t, tr_t, tr_l, t_now, out, ceinms)
+        if clip & 4:
+            for c in range(n_ch):
+                floor[0, c] = floor[1, c]
     return n_bad
 
 
@@ -1199,7 +1252,8 @@ H_I_DOF = 27
 H_I_MASK = 28
 H_I_RING = 29
 H_I_CLIP = 30
-N_HEADER = 31
+H_F_FLOOR = 31  # (4, n_channels): EMG floor state (see _model_step)
+N_HEADER = 32
 
 
 @jit(error_model="numpy")
@@ -1259,6 +1313,8 @@ def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
     o = ib[H_I_RING]
     ring = ib[o : o + N_RING]
     clip = ib[ib[H_I_CLIP]]
+    o = ib[H_F_FLOOR]
+    floor = fb[o : o + 4 * nch].reshape((4, nch))
     return _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, mask, dt, t_now, P,
                        opts, sets, bx, cf, sz, S, ring, hist_u, hist_t, tr_t, tr_l, scratch, S_new,
-                       torque, out, do_commit)  # fmt: skip
+                       torque, out, do_commit, floor)  # fmt: skip

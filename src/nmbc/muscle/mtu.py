@@ -78,6 +78,7 @@ _PARAM_FIELDS = (
     ("c1", kern.P_C1),
     ("c2", kern.P_C2),
     ("delay", kern.P_DELAY),
+    ("tendon_strain_at_fmax", kern.P_TSTRAIN),
 )
 
 
@@ -105,6 +106,10 @@ class MuscleTendonParams:
         Neural recursion coefficients (used only with ``activation="recursive"``).
     delay
         Electromechanical delay, s.
+    tendon_strain_at_fmax
+        Tendon strain at which the tendon carries F_max·strength (its compliance); the tendon
+        curve is read at ``ε · TENDON_STRAIN_AT_FMAX / tendon_strain_at_fmax``. The default,
+        :data:`nmbc.muscle._kernels.TENDON_STRAIN_AT_FMAX` (3.30 %), is the curve as published.
     """
 
     names: tuple[str, ...]
@@ -118,13 +123,22 @@ class MuscleTendonParams:
     c1: np.ndarray
     c2: np.ndarray
     delay: np.ndarray
+    tendon_strain_at_fmax: np.ndarray = field(
+        default_factory=lambda: np.empty(0)
+    )  # filled by __post_init__ when omitted
+
+    def __post_init__(self) -> None:
+        if np.size(self.tendon_strain_at_fmax) == 0 and len(self.names):
+            object.__setattr__(
+                self, "tendon_strain_at_fmax", np.full(len(self.names), kern.TENDON_STRAIN_AT_FMAX)
+            )
 
     @classmethod
     def from_columns(cls, names: Sequence[str], **columns) -> MuscleTendonParams:
         """Build from per-unit sequences; missing optional columns take defaults.
 
         Defaults: damping 0, shape_factor −0.001 (almost linear), strength 1, c1 = c2 = −0.5,
-        delay 0.
+        delay 0, tendon_strain_at_fmax the generic tendon's (3.30 %).
         """
         n = len(names)
         defaults = {
@@ -134,6 +148,7 @@ class MuscleTendonParams:
             "c1": -0.5,
             "c2": -0.5,
             "delay": 0.0,
+            "tendon_strain_at_fmax": kern.TENDON_STRAIN_AT_FMAX,
         }
         values = {}
         for name, _ in _PARAM_FIELDS:
@@ -190,7 +205,12 @@ class MuscleTendonParams:
                 raise ConfigError(
                     f"muscle '{self.names[int(np.argmax(bad))]}': {name} is not finite"
                 )
-        positive = ("max_isometric_force", "optimal_fiber_length", "tendon_slack_length")
+        positive = (
+            "max_isometric_force",
+            "optimal_fiber_length",
+            "tendon_slack_length",
+            "tendon_strain_at_fmax",
+        )
         for name in positive:
             arr = getattr(self, name)
             if np.any(arr <= 0):
