@@ -8,9 +8,14 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from nmbc.muscle import CurveSet, MuscleTendonOptions, MuscleTendonParams, MuscleTendonUnits
+from nmbc.muscle import (
+    CurveSet,
+    MuscleTendonOptions,
+    MuscleTendonParams,
+    MuscleTendonUnits,
+    tendon_force,
+)
 from nmbc.muscle import _kernels as kern
-from nmbc.muscle import tendon_force
 
 SOLEUS = {
     "max_isometric_force": [3549.0],
@@ -33,8 +38,8 @@ def one_frame(u: MuscleTendonUnits, lmt: float, a: float):
 
 def test_reference_strain_is_where_the_published_curve_reaches_fmax() -> None:
     eps = brentq(lambda e: tendon_force(e) - 1.0, 0.013, 0.1, xtol=1e-15)
-    assert kern.TENDON_STRAIN_AT_FMAX == pytest.approx(eps, abs=1e-12)
-    assert kern.TENDON_STRAIN_AT_FMAX == pytest.approx(0.0330, abs=1e-4)
+    assert pytest.approx(eps, abs=1e-12) == kern.TENDON_STRAIN_AT_FMAX
+    assert pytest.approx(0.0330, abs=1e-4) == kern.TENDON_STRAIN_AT_FMAX
 
 
 @pytest.mark.parametrize("strain_at_fmax", [0.02, 0.05, 0.08])

@@ -23,8 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from nmbc._toml import dumps_toml
 from nmbc.errors import ConfigError
-from nmbc.muscle.curves import ACTIVE_FORCE_LENGTH, FORCE_VELOCITY, PASSIVE_FORCE_LENGTH, CurveSet
 from nmbc.muscle._kernels import TENDON_STRAIN_AT_FMAX
+from nmbc.muscle.curves import ACTIVE_FORCE_LENGTH, FORCE_VELOCITY, PASSIVE_FORCE_LENGTH, CurveSet
 from nmbc.muscle.mtu import MuscleTendonOptions, MuscleTendonParams
 
 __all__ = [
@@ -300,9 +300,8 @@ class Subject:
     def params(self) -> MuscleTendonParams:
         """Per-muscle parameters in muscle order."""
         ms = list(self.data.muscles.values())
-        cols = {
-            name: [getattr(m, name) for m in ms] for name in PARAMETER_FIELDS if name not in _OPTIONAL
-        }
+        required = [n for n in PARAMETER_FIELDS if n not in _OPTIONAL]
+        cols = {name: [getattr(m, name) for m in ms] for name in required}
         for name, default in _OPTIONAL.items():
             cols[name] = [default if getattr(m, name) is None else getattr(m, name) for m in ms]
         return MuscleTendonParams.from_columns(self.muscle_names, **cols)
