@@ -51,7 +51,10 @@ def test_recovers_known_strengths_and_shape_factors(stiff_subject, short_trials)
         ParameterSpec("shape_factor", -2.5, -0.1),
     )
     settings = CalibrationSettings(
-        parameters=specs, annealing=AnnealingSettings(max_evaluations=8000), random_state=2
+        parameters=specs,
+        annealing=AnnealingSettings(max_evaluations=8000),
+        random_state=2,
+        floor_rise=None,  # the synthetic torque comes from the model without an EMG floor
     )
     res = Calibrator(settings).fit(stiff_subject, trials)
     assert res.objective < 1e-3 * res.objective_initial

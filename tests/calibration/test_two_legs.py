@@ -64,6 +64,7 @@ def test_both_legs_recover_known_strengths() -> None:
         parameters=(ParameterSpec("strength", 0.3, 1.5, scope="muscle"),),
         annealing=AnnealingSettings(max_evaluations=3000),
         random_state=0,
+        floor_rise=None,  # the synthetic torque comes from the model without an EMG floor
     )
     res = Calibrator(settings).fit(start, trials)
     assert res.dofs == ("ankle_angle_r", "ankle_angle_l")

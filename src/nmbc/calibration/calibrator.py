@@ -76,6 +76,11 @@ class CalibrationSettings:
         Override the subject's activation model for calibration and the result (``"recursive"``
         enables C1/C2; ``None`` keeps the subject's). The ``"nmbc"`` preset calibrates C1/C2, so
         it switches to ``"recursive"`` unless this says otherwise.
+    floor_rise
+        ``[emg] floor_rise`` of the calibrated subject (and of the calibration itself): each EMG
+        channel's running floor, rising at most this much per second, is subtracted from its
+        excitation (:meth:`nmbc.model.emgdriven.EmgDrivenModel.channel_excitations`). ``None``
+        keeps the subject's setting. The ``"nmbc"`` default is :data:`DEFAULT_FLOOR_RISE`.
     random_state
         Seed of the annealing (same seed, same result).
     relative_temperature
@@ -94,6 +99,7 @@ class CalibrationSettings:
     )
     objective: ObjectiveSettings = field(default_factory=ObjectiveSettings)
     activation: str | None = None
+    floor_rise: float | None = field(default_factory=lambda: DEFAULT_FLOOR_RISE)
     random_state: int | None = 0
     relative_temperature: float | None = 0.02
 
@@ -110,6 +116,15 @@ class CalibrationSettings:
             s.validate()
         return out
 
+
+#: Default ``[emg] floor_rise`` of the ``nmbc`` preset (excitation per second): the floor may rise
+#: by 0.5 % of MVC per second, small against walking envelopes (peaks 0.1–0.7 here) yet enough to
+#: follow an electrode's drift of a few % within ten seconds; it falls at once to any lower
+#: sample. It removes the constant offset of walk45's soleus recording (0.061–0.065 in every
+#: stride's swing, where walk36 reads 0.003), which made the envelope 2.7× larger for the same
+#: torque; 0.002–0.02 per second give the same transfer (docs/calibration.md, "Does it
+#: transfer?").
+DEFAULT_FLOOR_RISE = 0.005
 
 #: Default evaluation budget. On the 4-muscle ankle model (20 coordinates, walk36@0:40 +
 #: walk45@0:40, seed 0) 8 000 evaluations reach an objective of 34.8 N·m² against 34.0 with
@@ -130,8 +145,8 @@ class CalibrationResult:
         Objective at the best point (error + penalty).
     objective_initial
         Objective at the starting point.
-    error, penalty
-        The two parts of ``objective``.
+    error, penalty, prior
+        The parts of ``objective`` (``prior``: the MAP term, 0 without ``prior_weight``).
     n_evaluations
         Objective evaluations (fast-mode trials included).
     wall_time_s
@@ -177,6 +192,7 @@ class CalibrationResult:
     penalties: dict[str, dict[str, float]]
     seed: int | None
     settings: dict[str, Any] = field(default_factory=dict)
+    prior: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """A JSON-ready summary (what ``nmbc calibrate --json`` prints)."""
@@ -199,6 +215,7 @@ class CalibrationResult:
             "objective_initial": self.objective_initial,
             "error": self.error,
             "penalty": self.penalty,
+            "prior": self.prior,
             "evaluations": self.n_evaluations,
             "wall_time_s": self.wall_time_s,
             "anneal_time_s": self.anneal_time_s,
@@ -258,7 +275,8 @@ def _trials(trials: Sequence[Trial | str | PathLike[str]]) -> list[Trial]:
 
 
 def _params_table(subject: Subject, muscles: Sequence[str]) -> dict[str, dict[str, float]]:
-    return {m: {k: float(getattr(subject.data.muscles[m], k)) for k in _REPORTED} for m in muscles}
+    p = subject.params()
+    return {m: {k: float(getattr(p, k)[p.index(m)]) for k in _REPORTED} for m in muscles}
 
 
 class Calibrator:
@@ -323,6 +341,10 @@ class Calibrator:
                 )
             raw = full.data.model_dump(exclude_none=True)
             raw["model"]["activation"] = activation
+            full = Subject.from_dict(raw, full.path)
+        if s.floor_rise is not None:
+            raw = full.data.model_dump(exclude_none=True)
+            raw["emg"]["floor_rise"] = float(s.floor_rise)
             full = Subject.from_dict(raw, full.path)
         loaded = _trials(trials)
         dofs = list(s.dofs) if s.dofs is not None else None
@@ -403,6 +425,7 @@ class Calibrator:
             objective_initial=float(f0),
             error=obj.error,
             penalty=obj.penalty,
+            prior=obj.prior,
             n_evaluations=int(obj.n_evaluations),
             wall_time_s=time.perf_counter() - t0,
             anneal_time_s=res.wall_time_s,
@@ -455,6 +478,7 @@ def _settings_record(s: CalibrationSettings) -> dict[str, Any]:
         "annealing": asdict(s.annealing),
         "objective": obj,
         "activation": s.activation,
+        "floor_rise": s.floor_rise,
         "random_state": s.random_state,
         "relative_temperature": s.relative_temperature,
     }
@@ -477,5 +501,6 @@ def preset_settings(name: str = "nmbc") -> CalibrationSettings:
             annealing=AnnealingSettings(),
             objective=ObjectiveSettings(normalise="variance"),
             relative_temperature=None,
+            floor_rise=None,
         )
     raise ConfigError(f"unknown calibration settings preset '{name}' (nmbc or ceinms)")

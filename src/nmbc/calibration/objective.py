@@ -20,6 +20,13 @@ here) or ``penalty_weight · (distance outside the range)^exponent`` (``"excess"
 the range's ends). ``penalty_weight = 0`` switches it off. The penalty has the objective's
 units (N·m² per muscle-frame with ``normalise="none"``).
 
+Prior (MAP calibration)
+-----------------------
+With ``prior_weight = w > 0`` the objective gains ``w · 1/K Σ_k ((x_k − x0_k)/(u_k − l_k))²``
+over the ``K`` coordinates: a Gaussian prior centred on the starting (generic or previously
+calibrated) values ``x0`` with a width proportional to each coordinate's range, in the
+objective's units. ``w = 0`` (the default) is the plain least-squares fit.
+
 Frames that do not count
 ------------------------
 * inverse-dynamics spikes found by :func:`nmbc.model.metrics.detect_spikes` (the documented
@@ -78,6 +85,7 @@ KIND_ROWS = {
     "c1": mk.P_C1,
     "c2": mk.P_C2,
     "delay": mk.P_DELAY,
+    "tendon_strain_at_fmax": mk.P_TSTRAIN,
 }
 
 #: Kinds that change a muscle's activation (the others reuse the committed activations).
@@ -193,6 +201,9 @@ class ObjectiveSettings:
         ``None``; applied where the trials have ground reaction forces.
     exclude_initial_s
         Seconds at the start of each trial left out of the sums.
+    prior_weight
+        Weight of the prior towards the starting values (module docstring), objective units;
+        0 disables it.
     chunk_frames
         Frames per parallel job with a stiff tendon (any value gives the same result).
     """
@@ -206,6 +217,7 @@ class ObjectiveSettings:
     heel_strike_rule: HeelStrikeRule | None = field(default_factory=HeelStrikeRule)
     exclude_initial_s: float = 0.0
     chunk_frames: int = 1000
+    prior_weight: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first bad setting."""
@@ -235,6 +247,10 @@ class ObjectiveSettings:
         if not (math.isfinite(self.exclude_initial_s) and self.exclude_initial_s >= 0):
             raise ConfigError(
                 f"objective setting 'exclude_initial_s' must be >= 0, got {self.exclude_initial_s}"
+            )
+        if not (math.isfinite(self.prior_weight) and self.prior_weight >= 0):
+            raise ConfigError(
+                f"objective setting 'prior_weight' must be >= 0, got {self.prior_weight}"
             )
         if self.chunk_frames < 2:
             raise ConfigError(
@@ -377,6 +393,11 @@ class TorqueObjective:
         self.n_evaluations = 0
         self.error = math.nan
         self.penalty = math.nan
+        self.prior = 0.0
+        span = np.array([c.upper - c.lower for c in self.coordinates])
+        self._prior_center = np.array([c.start for c in self.coordinates])
+        self._prior_scale = float(self.settings.prior_weight) / len(self.coordinates) / span**2
+        self._prior_terms = np.zeros(len(self.coordinates))
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -538,6 +559,7 @@ class TorqueObjective:
                 ("c1", mk.P_C1),
                 ("c2", mk.P_C2),
                 ("delay", mk.P_DELAY),
+                ("tendon_strain_at_fmax", mk.P_TSTRAIN),
             )
         }
         return MuscleTendonParams.from_columns(base.names, **cols)
@@ -578,7 +600,9 @@ class TorqueObjective:
                                self._w)  # fmt: skip
         self.error = float(err)
         self.penalty = float(ck._sum_ordered(self._pen))
-        return self.error + self.penalty
+        self._prior_terms = self._prior_at(np.asarray(x, dtype=float))
+        self.prior = float(self._prior_terms.sum())
+        return self.error + self.penalty + self.prior
 
     def trial(self, index: int, value: float) -> float:
         """Cost of the committed point with coordinate ``index`` set to ``value``."""
@@ -606,7 +630,11 @@ class TorqueObjective:
                                self._w)  # fmt: skip
         self._pending = (index, float(value), P, S)
         self.n_evaluations += 1
-        return float(err) + self._penalty_with(muscles, self._spen)
+        prior = self.prior
+        if self.settings.prior_weight > 0:
+            new = self._prior_scale[index] * (value - self._prior_center[index]) ** 2
+            prior = float(self._prior_terms.sum() - self._prior_terms[index] + new)
+        return float(err) + self._penalty_with(muscles, self._spen) + prior
 
     def accept(self) -> None:
         """Commit the last trial point."""
@@ -618,6 +646,12 @@ class TorqueObjective:
         ck._commit(muscles, self._sF[:k], self._sL[:k], self._F, self._L)
         self._act[muscles] = self._sact[:k]
         self._pen[muscles] = self._spen[:k]
+        if self.settings.prior_weight > 0:
+            value = self._pending[1]
+            self._prior_terms[index] = (
+                self._prior_scale[index] * (value - self._prior_center[index]) ** 2
+            )
+            self.prior = float(self._prior_terms.sum())
         self._fail[muscles] = self._sfail[:k]
         ck._torques(self._F, self._ma, self._torque)
         self._P = P
@@ -638,7 +672,13 @@ class TorqueObjective:
         ck._torques(F, self._ma, torque)
         none = np.zeros(0, dtype=np.int64)
         err = ck._torque_error(none, F[:0], F, torque, self._ma, self._tau, self._w)
-        return float(err) + float(ck._sum_ordered(pen))
+        return float(err) + float(ck._sum_ordered(pen)) + float(self._prior_at(x).sum())
+
+    def _prior_at(self, x: np.ndarray) -> np.ndarray:
+        """Per-coordinate prior terms at ``x`` (zeros without a prior)."""
+        if self.settings.prior_weight == 0:
+            return np.zeros(len(self.coordinates))
+        return self._prior_scale * (np.asarray(x, dtype=float) - self._prior_center) ** 2
 
     def __call__(self, x: np.ndarray) -> float:
         return self.evaluate(x)

@@ -31,6 +31,7 @@ import numpy as np
 
 from nmbc.errors import ConfigError
 from nmbc.model.subject import Subject
+from nmbc.muscle._kernels import TENDON_STRAIN_AT_FMAX
 
 __all__ = [
     "DEFAULT_SPECS",
@@ -53,6 +54,7 @@ KINDS = (
     "c2",
     "delay",
     "max_contraction_velocity",
+    "tendon_strain_at_fmax",
 )
 
 #: Kinds that are model-wide settings (the subject's ``[model]`` table), always ``"global"``.
@@ -134,6 +136,7 @@ class ParameterSpec:
             "c2": (-1.0, 1.0),
             "delay": (0.0, 0.5),
             "max_contraction_velocity": (1.0, 100.0),
+            "tendon_strain_at_fmax": (0.005, 0.3),
         }
         if not self.relative and self.kind in absolute:
             lo, hi = absolute[self.kind]
@@ -149,7 +152,8 @@ class ParameterSpec:
                 )
         if (
             not self.relative
-            and self.kind in ("strength", "optimal_fiber_length", "tendon_slack_length")
+            and self.kind
+            in ("strength", "optimal_fiber_length", "tendon_slack_length", "tendon_strain_at_fmax")
             and self.lower <= 0
         ):
             raise ConfigError(
@@ -277,6 +281,14 @@ class CalibrationCoordinate:
     upper: float
 
 
+def _value(entry: object, kind: str) -> float:
+    """A muscle's current value of ``kind`` (an optional field left out: the model's default)."""
+    v = getattr(entry, kind)
+    if v is None and kind == "tendon_strain_at_fmax":
+        return TENDON_STRAIN_AT_FMAX
+    return float(v)
+
+
 def resolve_parameters(
     subject: Subject,
     specs: Sequence[ParameterSpec],
@@ -325,7 +337,7 @@ def resolve_parameters(
                 ms = list(names)  # a model setting applies to every muscle
                 values = np.array([getattr(subject.data.model, spec.kind)], dtype=float)
             else:
-                values = np.array([getattr(entries[m], spec.kind) for m in ms], dtype=float)
+                values = np.array([_value(entries[m], spec.kind) for m in ms], dtype=float)
             start = float(values.mean())
             if spec.relative:
                 lo, hi = start * spec.lower, start * spec.upper

@@ -61,6 +61,7 @@ def _register_optional() -> None:
         "model_cmd",
         "emg_cmd",
         "calibrate_cmd",
+        "validate_cmd",
         "control_cmd",
         "runtime_cmd",
         "analysis_cmd",
