@@ -99,12 +99,33 @@ def register(app: typer.Typer) -> None:
         tendon: str = _TENDON,
         mode: str = _MODE,
         strict: bool = _STRICT,
+        dofs: list[str] = typer.Option(
+            [], "--dofs", help="DOFs to score (default: every DOF with inverse dynamics)."
+        ),
         spike_k: float = typer.Option(
             4.0, "--spike-k", help="Spike threshold in robust frame-to-frame changes."
         ),
+        no_spike_rule: bool = typer.Option(
+            False, "--no-spike-rule", help="No spike exclusion in the rule-based figures."
+        ),
+        no_heel_strike_rule: bool = typer.Option(
+            False, "--no-heel-strike-rule", help="No heel-strike (GRF) exclusion either."
+        ),
+        plot: Path = typer.Option(
+            None, "--plot", help="Folder for figures over time and over the gait cycle (report)."
+        ),
         as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     ) -> None:
-        """R² and RMSE of the estimated torques against the trial's inverse dynamics."""
+        """R² and RMSE of the estimated torques against the trial's inverse dynamics.
+
+        On all frames, and with calibration's exclusion rules (inverse-dynamics spikes and
+        heel-strike artefacts the ground reaction cannot produce; `nmbc calibrate`), each reported
+        as what it is.
+        """
+        from dataclasses import replace
+
+        from nmbc.calibration.objective import ObjectiveSettings
+        from nmbc.calibration.validation import rule_scores
         from nmbc.model.metrics import SpikeRule, compare_torques
 
         model = _model(subject, tendon, mode)
@@ -113,16 +134,46 @@ def register(app: typer.Typer) -> None:
             raise DataError("the trial has no inverse-dynamics torques (id.sto)", trial)
         if spike_k <= 0:
             raise ConfigError(f"--spike-k must be > 0, got {spike_k}")
+        wanted = [d for v in dofs for d in v.split(",") if d.strip()]
+        for d in wanted:
+            if d not in model.dof_names:
+                raise ConfigError(
+                    f"--dofs: '{d}' is not a DOF of the subject ({', '.join(model.dof_names)})"
+                )
+            if d not in tr.torques:
+                raise DataError(
+                    f"trial '{tr.name}' has no inverse-dynamics torque for DOF '{d}'",
+                    tr.sources.get("torques"),
+                    column=f"{d}_moment",
+                )
         est = model.estimate(tr, strict=strict)
-        ref = {d: tr.torques[d] for d in model.dof_names if d in tr.torques}
+        names = wanted or [d for d in model.dof_names if d in tr.torques]
+        ref = {d: tr.torques[d] for d in names}
         if not ref:
             raise DataError(
                 f"the trial's torques have none of the model's DOFs ({', '.join(model.dof_names)})",
                 tr.sources.get("torques"),
             )
-        result = compare_torques(
-            est.time, {d: est.torques[d] for d in ref}, ref, SpikeRule(k=spike_k)
+        spike = SpikeRule(k=spike_k)
+        result = compare_torques(est.time, {d: est.torques[d] for d in ref}, ref, spike)
+        objective = replace(
+            ObjectiveSettings(),
+            spike_rule=None if no_spike_rule else spike,
+            heel_strike_rule=None if no_heel_strike_rule else ObjectiveSettings().heel_strike_rule,
         )
+        rules = rule_scores(tr, {d: est.torques[d] for d in ref}, objective)
+        for d, r in result["dofs"].items():
+            if no_spike_rule:
+                r.pop("spikes_excluded", None)
+            r["calibration_rules"] = rules.get(d)
+        figures = []
+        if plot is not None:
+            from nmbc.calibration.plots import torque_figures
+
+            figures = torque_figures(
+                plot, est.trial, est.time, ref, {"estimated": {d: est.torques[d] for d in ref}},
+                tr.angles, over_time=True,
+            )  # fmt: skip
         payload = {
             "subject": est.subject,
             "trial": est.trial,
@@ -130,8 +181,15 @@ def register(app: typer.Typer) -> None:
             "model": est.options,
             "failed_frames": est.n_failed,
             "dofs": result["dofs"],
-            "dofs_without_inverse_dynamics": [d for d in model.dof_names if d not in ref],
-            "spike_rule": result["spike_rule"],
+            "dofs_without_inverse_dynamics": [d for d in model.dof_names if d not in tr.torques],
+            "spike_rule": None if no_spike_rule else result["spike_rule"],
+            "calibration_rules": {
+                "spike_rule": None if objective.spike_rule is None else spike.describe(),
+                "heel_strike_rule": None
+                if objective.heel_strike_rule is None
+                else objective.heel_strike_rule.describe(),
+            },
+            "figures": [str(f) for f in figures],
         }
         if as_json:
             print_json(payload)
@@ -141,12 +199,18 @@ def register(app: typer.Typer) -> None:
             f"{est.options['tendon']} tendon"
             + (f", [yellow]{est.n_failed} failed frames[/]" if est.n_failed else "")
         )
-        tab = RichTable("DOF", "R²", "RMSE (N·m)", "frames", "R² (no spikes)",
-                        "RMSE (no spikes)", "spike frames", box=None)  # fmt: skip
+        tab = RichTable("DOF", "R² (all)", "RMSE (all)", "frames", "R² (rules)", "RMSE (rules)",
+                        "spike frames", "heel-strike frames", box=None)  # fmt: skip
         for dof, r in result["dofs"].items():
-            s = r["spikes_excluded"]
+            c = r["calibration_rules"] or {}
             cells = [f"{r['r2']:.3f}", f"{r['rmse_nm']:.2f}", str(r["n_frames"])]
-            cells += [f"{s['r2']:.3f}", f"{s['rmse_nm']:.2f}", str(s["n_spike_frames"])]
+            nan = float("nan")
+            cells += [f"{c.get('r2', nan):.3f}", f"{c.get('rmse_nm', nan):.2f}"]
+            cells += [str(c.get("spike_frames", 0)), str(c.get("heel_strike_frames", 0))]
             tab.add_row(dof, *cells)
         console.print(tab)
-        console.print(f"spike rule: {result['spike_rule']['description']}")
+        desc = payload["calibration_rules"]
+        console.print(f"rules: spikes: {desc['spike_rule'] or 'off'}; heel strike: "
+                      f"{desc['heel_strike_rule'] or 'off'}", soft_wrap=True)  # fmt: skip
+        if figures:
+            console.print(f"figures: {plot}")
