@@ -22,12 +22,12 @@ def with_floor(rise: float = 0.005, **muscle_changes) -> Subject:
 
 
 def floor_twin(time: np.ndarray, x: np.ndarray, rise: float) -> np.ndarray:
-    """The definition, one sample at a time in plain Python."""
+    """The definition, one sample at a time in plain Python: the floor b, ramped in over 2 s."""
     out = []
     b = None
     for i, v in enumerate(x):
         b = v if b is None else min(v, b + rise * (time[i] - time[i - 1]))
-        out.append(b)
+        out.append(min(1.0, (time[i] - time[0]) / 2.0) * b)
     return np.array(out)
 
 
@@ -37,13 +37,14 @@ def test_floor_against_its_definition_with_irregular_steps() -> None:
     x = rng.uniform(0, 0.3, (500, 3))
     got = emg_floor(time, x, 0.05)
     for c in range(3):
-        np.testing.assert_allclose(got[:, c], floor_twin(time, x[:, c], 0.05), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got[:, c], floor_twin(time, x[:, c], 0.05), rtol=0, atol=1e-14)
 
 
 def test_a_constant_offset_is_removed_from_the_first_quiet_phase_on() -> None:
     """A channel that is silent in part of each cycle, recorded with a DC offset of 0.06 (as the
-    soleus of walk45): from the first silent frame on, the excitation is the clean signal minus
-    at most rise × (time since the last silent frame)."""
+    soleus of walk45): once the floor has settled (2 s) and seen a silent frame, the excitation is
+    the clean signal minus at most rise × (time since the last silent frame); before, the
+    offset is removed in part only, never more than in full."""
     trial = walking(n=600)
     clean = trial.emg.values.copy()
     clean[:, 0] = np.clip(np.sin(2 * np.pi * trial.time / 1.1), 0, None) ** 2 * 0.3  # exact zeros
@@ -54,11 +55,15 @@ def test_a_constant_offset_is_removed_from_the_first_quiet_phase_on() -> None:
     tr = Trial(trial.name, trial.time, Signals(trial.emg.names, offset, "emg.sto"), trial.angles)
     exc = model.channel_excitations(tr.emg, tr.time)[:, 0] * 0.5  # mvc of 'sol' is 0.5
     quiet = clean[:, 0] == 0.0
-    first = int(np.argmax(quiet))
+    assert quiet[: int(np.argmax(trial.time >= 2.0))].any()  # a silent phase before 2 s
+    first = int(np.argmax(trial.time >= 2.0))
     last_quiet = np.maximum.accumulate(np.where(quiet, trial.time, -np.inf))
     since = trial.time - last_quiet
     err = clean[:, 0] - exc
     assert np.all(err[first:] >= -1e-12)
+    assert np.all(err[:first] >= -0.06 - 1e-12)  # part of the offset still in
+    assert err[0] == pytest.approx(-0.06, abs=1e-12)  # nothing subtracted at the first frame
+    assert np.all(err[:first] <= rise * 0.5 * np.maximum(since[:first], trial.time[:first]) + 1e-12)
     assert np.all(err[first:] <= rise * 0.5 * since[first:] + 1e-12)  # in envelope units
     np.testing.assert_allclose(exc[first:][quiet[first:]], 0.0, atol=1e-12)
     # Without the floor the offset stays in: 0.06 / 0.5 = 0.12 of excitation in every silent frame.
@@ -94,7 +99,7 @@ def test_streaming_floor_matches_offline_sample_for_sample() -> None:
     again = [s.step(env[i], q[i], 0.01) for i in range(150, 160)]
     np.testing.assert_allclose(np.array(again), est.torques.values[150:160], rtol=1e-10, atol=1e-9)
     s.reset()
-    assert np.all(np.isnan(s.state.emg_floor))
+    assert np.all(np.isnan(s.state.emg_floor[0])) and np.all(s.state.emg_floor[1] == 0.0)
 
 
 def test_calibration_sees_the_floored_excitations() -> None:

@@ -327,8 +327,10 @@ class EmgDrivenModel:
         with ``[emg] floor_rise`` set, each channel's running floor is subtracted
         (:func:`nmbc.muscle._kernels._emg_floor`: it follows every drop at once and rises at most
         ``floor_rise`` per second, so a constant offset of the recording is removed from the
-        first quiet phase on); then samples above 1 are kept or clipped (``above_one``). The
-        streaming stepper applies the same steps in the same order.
+        first quiet phase on; its subtraction ramps in over the first
+        ``FLOOR_SETTLE_S`` = 2 s, before which the floor cannot be known); then samples above 1
+        are kept or clipped (``above_one``). The streaming stepper applies the same steps in
+        the same order.
 
         Parameters
         ----------
@@ -604,8 +606,10 @@ class EmgDrivenModel:
 
 
 def emg_floor(time: np.ndarray, excitations: np.ndarray, rise: float) -> np.ndarray:
-    """Running floor of each column of ``excitations`` ``(n_frames, n_channels)`` over ``time``
-    (s): ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} + rise · Δt)``; ``rise`` in excitation per s."""
+    """What the running floor subtracts from each column of ``excitations`` ``(n_frames,
+    n_channels)`` over ``time`` (s): ``w_n b_n`` with ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} +
+    rise · Δt)`` (``rise`` in excitation per s) and ``w_n = min(1, (t_n − t_0) / 2 s)``
+    (:func:`nmbc.muscle._kernels._emg_floor`)."""
     x = np.ascontiguousarray(np.asarray(excitations, dtype=float).T)
     t = np.ascontiguousarray(time, dtype=float)
     out = np.empty_like(x)
@@ -666,7 +670,8 @@ class ModelState:
     history_t: np.ndarray
     trace_t: np.ndarray
     trace_l: np.ndarray
-    emg_floor: np.ndarray | None = None  # per channel (``[emg] floor_rise``), NaN: not started
+    #: ``[emg] floor_rise``: per channel the floor (NaN: not started) and the seconds since start.
+    emg_floor: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -793,7 +798,7 @@ class ModelStepper:
             (kern.H_F_HT, (size,)), (kern.H_F_TRT, (kern.TRACE_SIZE,)),
             (kern.H_F_TRL, (n_m, kern.TRACE_SIZE)), (kern.H_F_SCR, (6, kern.TRACE_SIZE)),
             (kern.H_F_OUT, (kern.N_OUT, n_m)), (kern.H_F_TQ, (n_dof,)), (kern.H_F_L, (n_geo,)),
-            (kern.H_F_R, (n_geo, n_c)), (kern.H_F_FLOOR, (4, n_ch)),
+            (kern.H_F_R, (n_geo, n_c)), (kern.H_F_FLOOR, (6, n_ch)),
         ]  # fmt: skip
         iblocks = [
             (kern.H_I_OPTS, self._opts.shape), (kern.H_I_SZ, self._sz.shape),
@@ -966,6 +971,7 @@ class ModelStepper:
         )  # fmt: skip
         if self._floor_on:
             self._floor[0] = self._floor[1]
+            self._floor[4] = self._floor[5]
         self._time = self._pending
         self._pending = None
 
@@ -1021,7 +1027,8 @@ class ModelStepper:
         """The committed state (a copy)."""
         return ModelState(
             self._time, self._S.copy(), self._ring.copy(), self._hist_u.copy(),
-            self._hist_t.copy(), self._tr_t.copy(), self._tr_l.copy(), self._floor[0].copy(),
+            self._hist_t.copy(), self._tr_t.copy(), self._tr_l.copy(),
+            self._floor[[0, 4]].copy(),
         )  # fmt: skip
 
     def reset(self, state: ModelState | None = None) -> None:
@@ -1030,6 +1037,7 @@ class ModelStepper:
             for a in (self._S, self._ring, self._hist_u, self._hist_t, self._tr_t, self._tr_l):
                 a[...] = 0
             self._floor[0] = np.nan
+            self._floor[4] = 0.0
             self._time = 0.0
         else:
             self._S[...] = state.muscles
@@ -1038,6 +1046,9 @@ class ModelStepper:
             self._hist_t[...] = state.history_t
             self._tr_t[...] = state.trace_t
             self._tr_l[...] = state.trace_l
-            self._floor[0] = np.nan if state.emg_floor is None else state.emg_floor
+            if state.emg_floor is None:
+                self._floor[0], self._floor[4] = np.nan, 0.0
+            else:
+                self._floor[[0, 4]] = state.emg_floor
             self._time = state.time
         self._pending = None

@@ -942,20 +942,41 @@ def _estimate_muscles(
     return n_bad
 
 
+#: Seconds over which the EMG floor's subtraction ramps in from 0 to 1 after the first frame: the
+#: floor cannot be known before a quiet phase has been seen, and a recording (or a window of one)
+#: that starts while the muscle is active would otherwise read as silent until it next relaxes.
+#: 2 s hold at least one walking stride (1.0–1.2 s here; 1.6 s at 0.5 m/s).
+FLOOR_SETTLE_S = 2.0
+
+
+@jit(inline="always", error_model="numpy")
+def _floor_weight(elapsed):
+    """Share of the floor subtracted ``elapsed`` seconds after the first frame (0 → 1)."""
+    w = elapsed / FLOOR_SETTLE_S
+    return 1.0 if w >= 1.0 else w
+
+
 @jit(error_model="numpy")
 def _emg_floor(time, x, rise, out):
-    """Running floor of one channel's excitation: ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} +
-    rise · (t_n − t_{n−1}))`` (it follows every drop at once and rises at most ``rise`` per
-    second). The streaming step computes the same recursion frame by frame."""
+    """What the floor subtracts from one channel's excitation, frame by frame.
+
+    The running floor is ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} + rise · Δt_n)`` (it follows
+    every drop at once and rises at most ``rise`` per second); the subtracted amount is
+    ``w_n b_n`` with ``w_n = min(1, (Σ Δt) / FLOOR_SETTLE_S)``. The streaming step computes the
+    same recursion frame by frame.
+    """
     b = math.nan
+    elapsed = 0.0
     for i in range(time.shape[0]):
         v = x[i]
         if math.isnan(b):
             b = v
         else:
-            up = b + rise * (time[i] - time[i - 1])
+            dt = time[i] - time[i - 1]
+            elapsed += dt
+            up = b + rise * dt
             b = v if v < up else up
-        out[i] = b
+        out[i] = _floor_weight(elapsed) * b
 
 
 @jit(error_model="numpy")
@@ -1041,8 +1062,9 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         set to 0; bit 4: minus the channel's running floor (:func:`_emg_floor`); bit 2: values
         above 1 set to 1 (in that order).
     floor
-        ``(4, n_channels)``: committed floor (NaN before the first committed frame), tentative
-        floor, rise per second, and the channel excitations of this frame (scratch).
+        ``(6, n_channels)``: committed floor (NaN before the first committed frame), tentative
+        floor, rise per second, the channel excitations of this frame (scratch), committed and
+        tentative time since the first frame (s).
     W
         Channel → muscle mixing ``(n_muscles, n_channels)``; rows sum to 1.
     lengths, ma
@@ -1069,11 +1091,14 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
             b = floor[0, c]
             if math.isnan(b):
                 b = x
+                elapsed = 0.0
             else:
                 up = b + floor[2, c] * dt
                 b = x if x < up else up
+                elapsed = floor[4, c] + dt
             floor[1, c] = b
-            x = x - b
+            floor[5, c] = elapsed
+            x = x - _floor_weight(elapsed) * b
         if x > 1.0 and (clip & 2):
             x = 1.0
         floor[3, c] = x
@@ -1175,6 +1200,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         if clip & 4:
             for c in range(n_ch):
                 floor[0, c] = floor[1, c]
+                floor[4, c] = floor[5, c]
     return n_bad
 
 
@@ -1252,7 +1278,7 @@ H_I_DOF = 27
 H_I_MASK = 28
 H_I_RING = 29
 H_I_CLIP = 30
-H_F_FLOOR = 31  # (4, n_channels): EMG floor state (see _model_step)
+H_F_FLOOR = 31  # (6, n_channels): EMG floor state (see _model_step)
 N_HEADER = 32
 
 
@@ -1314,7 +1340,7 @@ def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
     ring = ib[o : o + N_RING]
     clip = ib[ib[H_I_CLIP]]
     o = ib[H_F_FLOOR]
-    floor = fb[o : o + 4 * nch].reshape((4, nch))
+    floor = fb[o : o + 6 * nch].reshape((6, nch))
     return _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, mask, dt, t_now, P,
                        opts, sets, bx, cf, sz, S, ring, hist_u, hist_t, tr_t, tr_l, scratch, S_new,
                        torque, out, do_commit, floor)  # fmt: skip
