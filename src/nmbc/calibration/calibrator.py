@@ -80,7 +80,8 @@ class CalibrationSettings:
         ``[emg] floor_rise`` of the calibrated subject (and of the calibration itself): each EMG
         channel's running floor, rising at most this much per second, is subtracted from its
         excitation (:meth:`nmbc.model.emgdriven.EmgDrivenModel.channel_excitations`). ``None``
-        keeps the subject's setting. The ``"nmbc"`` default is :data:`DEFAULT_FLOOR_RISE`.
+        keeps the subject's setting, 0 removes it (no floor). The ``"nmbc"`` default is
+        :data:`DEFAULT_FLOOR_RISE`.
     random_state
         Seed of the annealing (same seed, same result).
     relative_temperature
@@ -343,8 +344,16 @@ class Calibrator:
             raw["model"]["activation"] = activation
             full = Subject.from_dict(raw, full.path)
         if s.floor_rise is not None:
+            if not (math.isfinite(s.floor_rise) and s.floor_rise >= 0):
+                raise ConfigError(
+                    f"calibration setting 'floor_rise' must be >= 0 (0: no EMG floor), got "
+                    f"{s.floor_rise}"
+                )
             raw = full.data.model_dump(exclude_none=True)
-            raw["emg"]["floor_rise"] = float(s.floor_rise)
+            if s.floor_rise > 0:
+                raw["emg"]["floor_rise"] = float(s.floor_rise)
+            else:
+                raw["emg"].pop("floor_rise", None)
             full = Subject.from_dict(raw, full.path)
         loaded = _trials(trials)
         dofs = list(s.dofs) if s.dofs is not None else None

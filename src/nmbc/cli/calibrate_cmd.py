@@ -89,6 +89,15 @@ def register(app: typer.Typer) -> None:
         preset: str = typer.Option(
             "nmbc", "--settings", help="Calibration settings preset: nmbc or ceinms."
         ),
+        emg_floor: float = typer.Option(
+            None,
+            "--emg-floor",
+            help="Rise per second of the EMG floor subtracted from each channel, written to the "
+            "calibrated subject (0: none; default: the preset's, nmbc 0.005).",
+        ),
+        prior_weight: float = typer.Option(
+            None, "--prior-weight", help="MAP prior towards the starting values (0: off)."
+        ),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
@@ -153,6 +162,8 @@ def register(app: typer.Typer) -> None:
             obj = replace(obj, penalty_weight=penalty_weight)
         if no_spike_rule:
             obj = replace(obj, spike_rule=None)
+        if prior_weight is not None:
+            obj = replace(obj, prior_weight=prior_weight)
         if parameters is None and not bounds and not scope:
             specs = base.specs()
         else:
@@ -166,6 +177,8 @@ def register(app: typer.Typer) -> None:
             objective=obj,
             random_state=seed,
         )
+        if emg_floor is not None:
+            settings = replace(settings, floor_rise=emg_floor)
         if temperature is not None and relative_temperature is not None:
             raise ConfigError("give --temperature or --relative-temperature, not both")
         if temperature is not None:

@@ -65,6 +65,12 @@ def register(app: typer.Typer) -> None:
         preset: str = typer.Option(
             "nmbc", "--settings", help="Calibration settings preset: nmbc or ceinms."
         ),
+        emg_floor: float = typer.Option(
+            None,
+            "--emg-floor",
+            help="Rise per second of the EMG floor subtracted from each channel (0: none; "
+            "default: the preset's, nmbc 0.005).",
+        ),
         as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
     ) -> None:
         """Cross-condition validation: calibrate on --train, report on --test per trial and DOF
@@ -89,6 +95,8 @@ def register(app: typer.Typer) -> None:
         if parameters is not None:
             settings = replace(settings, parameters=parse_parameter_list(parameters))
         settings = replace(settings, dofs=_split(dofs) or None, random_state=seed)
+        if emg_floor is not None:
+            settings = replace(settings, floor_rise=emg_floor)
         if max_evaluations is not None:
             settings = replace(
                 settings, annealing=replace(settings.annealing, max_evaluations=max_evaluations)
