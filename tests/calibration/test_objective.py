@@ -161,3 +161,31 @@ def test_heel_strike_frames_leave_the_sums(stiff_subject, short_trials) -> None:
     ref, _, _ = objective_reference(model, prepared, obj.dofs, obj.settings, exclude=masks)
     assert obj.evaluate(obj.start) == pytest.approx(ref, rel=1e-9)
     assert sum(e["heel_strike_frames"] for e in obj.exclusions()) > 0
+
+
+def test_prior_adds_the_gaussian_term_and_fast_mode_tracks_it(stiff_subject, short_trials):
+    """prior_weight w: cost = the plain cost (its twin) + w/K Σ((x − x0)/(u − l))², also through
+    trial()/accept(); a tendon compliance coordinate takes part like any other."""
+    w = 40.0
+    params = "shape_factor,strength,tendon_strain_at_fmax"
+    plain, _, _ = _objective(stiff_subject, short_trials, params=params)
+    obj, _, _ = _objective(stiff_subject, short_trials, ObjectiveSettings(prior_weight=w), params)
+    x0, span = obj.start, obj.upper - obj.lower
+    rng = np.random.default_rng(8)
+    x = _random_point(obj, 6)
+    expected = plain.evaluate(x) + w / x.size * float(np.sum(((x - x0) / span) ** 2))
+    np.testing.assert_allclose(obj.evaluate(x), expected, rtol=1e-12)
+    np.testing.assert_allclose(obj.reset(x), expected, rtol=1e-12)
+    assert obj.prior == pytest.approx(w / x.size * float(np.sum(((x - x0) / span) ** 2)))
+    for _ in range(20):
+        i = int(rng.integers(x.size))
+        v = obj.lower[i] + span[i] * rng.random()
+        xp = x.copy()
+        xp[i] = v
+        np.testing.assert_allclose(obj.trial(i, v), obj.evaluate(xp), rtol=1e-10)
+        if rng.random() < 0.5:
+            obj.accept()
+            x = xp
+    assert plain.evaluate(obj.start) == obj.evaluate(obj.start)  # zero at the centre
+    with pytest.raises(ConfigError, match="prior_weight"):
+        ObjectiveSettings(prior_weight=-1.0).validate()

@@ -180,8 +180,18 @@ PRESETS: dict[str, tuple[ParameterSpec, ...]] = {
     ),
 }
 
+#: Default bounds of the tendon's strain at F_max (compliance), per muscle, when named without
+#: bounds: from gait2392's 3.3 % (a stiffer tendon, 2 %) to 10 % (in vivo Achilles tendon strains
+#: at maximal voluntary force are reported at 5–8 %). Not in a preset: on walk36/walk45 it
+#: lowered the stance fibre speeds by ≈ 30 % but neither brought v_max off its bound nor helped
+#: transfer (docs/calibration.md).
+TENDON_STRAIN_BOUNDS = (0.02, 0.10)
+
 #: Default specs per kind (used when a kind is named without bounds).
-DEFAULT_SPECS: dict[str, ParameterSpec] = {s.kind: s for s in PRESETS["nmbc"]}
+DEFAULT_SPECS: dict[str, ParameterSpec] = {
+    **{s.kind: s for s in PRESETS["nmbc"]},
+    "tendon_strain_at_fmax": ParameterSpec("tendon_strain_at_fmax", *TENDON_STRAIN_BOUNDS),
+}
 
 
 def parse_parameter_list(
