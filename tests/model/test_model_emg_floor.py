@@ -22,12 +22,12 @@ def with_floor(rise: float = 0.005, **muscle_changes) -> Subject:
 
 
 def floor_twin(time: np.ndarray, x: np.ndarray, rise: float) -> np.ndarray:
-    """The definition, one sample at a time in plain Python: the floor b, ramped in over 2 s."""
+    """The definition, one sample at a time in plain Python: the floor b, ramped in over 0.5 s."""
     out = []
     b = None
     for i, v in enumerate(x):
         b = v if b is None else min(v, b + rise * (time[i] - time[i - 1]))
-        out.append(min(1.0, (time[i] - time[0]) / 2.0) * b)
+        out.append(min(1.0, (time[i] - time[0]) / 0.5) * b)
     return np.array(out)
 
 
@@ -42,7 +42,7 @@ def test_floor_against_its_definition_with_irregular_steps() -> None:
 
 def test_a_constant_offset_is_removed_from_the_first_quiet_phase_on() -> None:
     """A channel that is silent in part of each cycle, recorded with a DC offset of 0.06 (as the
-    soleus of walk45): once the floor has settled (2 s) and seen a silent frame, the excitation is
+    soleus of walk45): once the floor has settled (0.5 s) and seen a silent frame, the excitation is
     the clean signal minus at most rise × (time since the last silent frame); before, the
     offset is removed in part only, never more than in full."""
     trial = walking(n=600)
@@ -55,8 +55,7 @@ def test_a_constant_offset_is_removed_from_the_first_quiet_phase_on() -> None:
     tr = Trial(trial.name, trial.time, Signals(trial.emg.names, offset, "emg.sto"), trial.angles)
     exc = model.channel_excitations(tr.emg, tr.time)[:, 0] * 0.5  # mvc of 'sol' is 0.5
     quiet = clean[:, 0] == 0.0
-    assert quiet[: int(np.argmax(trial.time >= 2.0))].any()  # a silent phase before 2 s
-    first = int(np.argmax(trial.time >= 2.0))
+    first = max(int(np.argmax(trial.time >= 0.5)), int(np.argmax(quiet)))
     last_quiet = np.maximum.accumulate(np.where(quiet, trial.time, -np.inf))
     since = trial.time - last_quiet
     err = clean[:, 0] - exc

@@ -328,7 +328,7 @@ class EmgDrivenModel:
         (:func:`nmbc.muscle._kernels._emg_floor`: it follows every drop at once and rises at most
         ``floor_rise`` per second, so a constant offset of the recording is removed from the
         first quiet phase on; its subtraction ramps in over the first
-        ``FLOOR_SETTLE_S`` = 2 s, before which the floor cannot be known); then samples above 1
+        ``FLOOR_SETTLE_S`` = 0.5 s, before which the floor cannot be known); then samples above 1
         are kept or clipped (``above_one``). The streaming stepper applies the same steps in
         the same order.
 
@@ -608,7 +608,7 @@ class EmgDrivenModel:
 def emg_floor(time: np.ndarray, excitations: np.ndarray, rise: float) -> np.ndarray:
     """What the running floor subtracts from each column of ``excitations`` ``(n_frames,
     n_channels)`` over ``time`` (s): ``w_n b_n`` with ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} +
-    rise · Δt)`` (``rise`` in excitation per s) and ``w_n = min(1, (t_n − t_0) / 2 s)``
+    rise · Δt)`` (``rise`` in excitation per s) and ``w_n = min(1, (t_n − t_0) / 0.5 s)``
     (:func:`nmbc.muscle._kernels._emg_floor`)."""
     x = np.ascontiguousarray(np.asarray(excitations, dtype=float).T)
     t = np.ascontiguousarray(time, dtype=float)

@@ -942,11 +942,12 @@ def _estimate_muscles(
     return n_bad
 
 
-#: Seconds over which the EMG floor's subtraction ramps in from 0 to 1 after the first frame: the
-#: floor cannot be known before a quiet phase has been seen, and a recording (or a window of one)
-#: that starts while the muscle is active would otherwise read as silent until it next relaxes.
-#: 2 s hold at least one walking stride (1.0–1.2 s here; 1.6 s at 0.5 m/s).
-FLOOR_SETTLE_S = 2.0
+#: Seconds over which the EMG floor's subtraction ramps in from 0 to 1 after the first frame. The
+#: floor starts at the first sample: a recording (or a window of one) that starts at a muscle's
+#: burst would read the muscle as silent until the floor has dropped, which the bursts of
+#: walk36/walk45 do within 0.2–0.4 s. Measured on both-speed calibrations (stiff tendon): 0.5 s
+#: scored the held-out windows and the other speed as well as or better than 1 s and 2 s.
+FLOOR_SETTLE_S = 0.5
 
 
 @jit(inline="always", error_model="numpy")
