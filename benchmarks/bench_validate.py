@@ -88,12 +88,14 @@ def main() -> int:
 
         train = [f"{LOW}/{s}" for s in SPLIT_TRAIN]
         test = [f"{LOW}/{s}" for s in SPLIT_TEST]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         split = Validator(settings, reference=ref).run(start, train, test)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        # CPU time (both threads) is the load-independent figure: on an idle 2-core machine the
+        # wall time is about half of it.
         print(f"nmbc validate, one split ({' + '.join(SPLIT_TRAIN)} → {', '.join(SPLIT_TEST)}; "
-              f"{args.tendon} tendon): {wall:.1f} s wall (calibration "
-              f"{split.calibration.wall_time_s:.1f} s); target ≤ 90 s; {load()}")  # fmt: skip
+              f"{args.tendon} tendon): {wall:.1f} s wall, {cpu:.1f} s CPU (calibration "
+              f"{split.calibration.wall_time_s:.1f} s wall); target ≤ 90 s; {load()}")  # fmt: skip
         show("nmbc preset", split)
         if args.quick:
             return 0
