@@ -499,9 +499,10 @@ def with_budget(settings: CalibrationSettings, max_evaluations: int) -> Calibrat
 
 
 def preset_settings(name: str = "nmbc") -> CalibrationSettings:
-    """Settings presets: ``"nmbc"`` (the defaults of :class:`CalibrationSettings`) or
-    ``"ceinms"`` (CEINMS-RT's four parameters and bounds, exponential activation, variance
-    normalisation, no evaluation cap beyond CEINMS's 100000)."""
+    """Settings presets: ``"nmbc"`` (the defaults of :class:`CalibrationSettings`: the ``nmbc``
+    parameters and the EMG floor, :data:`DEFAULT_FLOOR_RISE`) or ``"ceinms"`` (CEINMS-RT's four
+    parameters and bounds, exponential activation, variance normalisation, the subject's EMG
+    settings, no evaluation cap beyond CEINMS's 100000)."""
     if name == "nmbc":
         return CalibrationSettings()
     if name == "ceinms":
