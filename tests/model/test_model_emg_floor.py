@@ -127,3 +127,37 @@ def test_old_files_load_and_save_unchanged(tmp_path) -> None:
     back = load_subject(tmp_path / "s.toml")
     again = back.with_params(back.params())
     assert "tendon_strain_at_fmax" not in save_subject(again, tmp_path / "t.toml").read_text()
+
+
+def test_fused_step_with_real_geometry_and_the_walk45_offset(tmp_path) -> None:
+    """The compiled frame (geometry inside the model's kernel, what the runtime calls) with the
+    floor and a compliant soleus reproduces the offline estimate on 3 s of walk45, whose soleus
+    recording sits on a 0.06 offset: after the ramp-in its swing excitation is back near 0."""
+    from nmbc.io.trial import load_trial
+    from nmbc.model.ceinms import import_ceinms_subject
+    from shared_data import LOWERLIMB, ROOT, need
+
+    low = need(LOWERLIMB)
+    geometry = ROOT / "src" / "nmbc" / "data" / "geometry" / "gait2392_ceinms11_r.json"
+    s = import_ceinms_subject(low / "model" / "subjectUncalibrated_ceinms.xml", geometry,
+                              tmp_path / "s.toml", tendon="elastic", mode="nmbc")  # fmt: skip
+    raw = s.data.model_dump(exclude_none=True)
+    raw["emg"]["floor_rise"] = 0.005
+    for m in raw["muscles"].values():
+        m["shape_factor"] = -1.0
+    raw["muscles"]["soleus_r"]["tendon_strain_at_fmax"] = 0.06
+    model = EmgDrivenModel(Subject.from_dict(raw, tmp_path / "s.toml"))
+    trial = load_trial(f"{low / 'walk45'}@10:13")
+    est = model.estimate(trial)
+    stepper = model.stepper(min_dt=0.01)
+    assert stepper._fused is not None
+    q = trial.angles.select(stepper.coordinate_names)
+    env = trial.emg.select(stepper.channel_names)
+    dts = np.diff(trial.time, prepend=trial.time[0] - 0.01)
+    torques = np.array([stepper.step(env[i], q[i], dts[i]) for i in range(trial.n_frames)])
+    np.testing.assert_allclose(torques, est.torques.values, rtol=1e-9, atol=1e-8)
+    sol = est.excitations["soleus_r"]
+    raw_sol = trial.emg["soleus_r"]
+    late = trial.time - trial.time[0] >= 1.0
+    assert raw_sol[late].min() > 0.055  # the recording never goes below its offset
+    assert sol[late].min() < 0.005  # the model's excitation does

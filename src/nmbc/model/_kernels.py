@@ -4,9 +4,11 @@
 contract of ``docs/architecture.md``) and then :func:`nmbc.muscle._kernels._model_step_packed`.
 It exists only when the geometry module does (``HAVE_FUSED``).
 
-Numba's on-disk cache checks only this file: after ``nmbc/geometry/_kernels.py`` changes in a
-development checkout, delete ``nmbc/model/__pycache__/_kernels.*.nbi`` so that ``_frame`` picks
-the new geometry kernel up.
+Numba's on-disk cache checks only this file: after ``nmbc/geometry/_kernels.py`` or
+``nmbc/muscle/_kernels.py`` changes in a development checkout, delete
+``nmbc/model/__pycache__/_kernels.*.nbi`` so that ``_frame`` picks the new kernels up (a stale
+``_frame`` runs the old muscle step: it ignored the EMG floor of ``[emg] floor_rise`` until
+this file changed with it).
 """
 
 from __future__ import annotations
