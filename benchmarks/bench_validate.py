@@ -1,8 +1,10 @@
 """Cross-condition validation (issue 16): wall time of ``nmbc validate`` and what transfers.
 
-Target: ``nmbc validate`` of one split with two 40 s training trials (``walk36@0:40`` and
-``walk45@0:40``, tested on ``walk36@40:61`` and ``walk45@40:60``) in ≤ 90 s on this 2-core
-machine, right ankle (tibialis anterior, soleus, gastrocnemii), elastic tendon, default budget.
+Target: ``nmbc validate`` of one split of two 40 s trials in ≤ 90 s on this 2-core machine,
+right ankle (tibialis anterior, soleus, gastrocnemii), elastic tendon, default budget. Timed
+both ways of reading it: (a) calibrated on ``walk36@0:40``, tested on ``walk45@0:40``; (b)
+calibrated on ``walk36@0:40`` and ``walk45@0:40``, tested on ``walk36@40:61`` and
+``walk45@40:60`` (twice the calibration work).
 Also printed, with the ``nmbc`` preset (EMG floor subtracted) and with the settings before
 issue 16 (no floor): the leave-one-out of the whole trials walk36 and walk45 (calibrated on one
 speed, tested on the other; targets R² ≥ 0.75 and RMSE ≤ 14 N·m) and the held-out 20 s of the
@@ -86,6 +88,15 @@ def main() -> int:
         print(f"JIT warm-up (compile or load from cache): {time.perf_counter() - t0:.1f} s; "
               f"{load()}")  # fmt: skip
 
+        t0, c0 = time.perf_counter(), time.process_time()
+        one = Validator(settings, reference=ref).run(
+            start, [f"{LOW}/walk36@0:40"], [f"{LOW}/walk45@0:40"]
+        )
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"(a) nmbc validate, walk36@0:40 → walk45@0:40 ({args.tendon} tendon): {wall:.1f} s "
+              f"wall, {cpu:.1f} s CPU (calibration {one.calibration.wall_time_s:.1f} s wall); "
+              f"target ≤ 90 s; {load()}")  # fmt: skip
+        show("nmbc preset", one)
         train = [f"{LOW}/{s}" for s in SPLIT_TRAIN]
         test = [f"{LOW}/{s}" for s in SPLIT_TEST]
         t0, c0 = time.perf_counter(), time.process_time()
@@ -93,7 +104,7 @@ def main() -> int:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         # CPU time (both threads) is the load-independent figure: on an idle 2-core machine the
         # wall time is about half of it.
-        print(f"nmbc validate, one split ({' + '.join(SPLIT_TRAIN)} → {', '.join(SPLIT_TEST)}; "
+        print(f"(b) nmbc validate, {' + '.join(SPLIT_TRAIN)} → {', '.join(SPLIT_TEST)} ("
               f"{args.tendon} tendon): {wall:.1f} s wall, {cpu:.1f} s CPU (calibration "
               f"{split.calibration.wall_time_s:.1f} s wall); target ≤ 90 s; {load()}")  # fmt: skip
         show("nmbc preset", split)
