@@ -129,3 +129,21 @@ def test_evaluate_plot_rules_and_dofs(capsys, subject_file, tmp_path) -> None:
         "heel_strike_frames"] == 0  # fmt: skip
     code, _out, err = run(capsys, "evaluate", str(subject_file), spec, "--dofs", "elbow_r")
     assert code == 2 and "elbow_r" in err
+
+
+def test_calibrate_writes_the_emg_floor_unless_told_not_to(capsys, subject_file, tmp_path) -> None:
+    from nmbc.model.subject import load_subject
+
+    low = need(LOWERLIMB)
+    spec = f"{low / 'walk45'}@10:12"
+    for extra, expected in (([], 0.005), (["--emg-floor", "0"], None),
+                            (["--emg-floor", "0.01"], 0.01)):  # fmt: skip
+        out = tmp_path / f"cal{len(extra)}{expected}.toml"
+        code, _out, err = run(capsys, "calibrate", str(subject_file), spec, "--output", str(out),
+                              "--dofs", "ankle_angle_r", "--max-evaluations", "40", "--quiet",
+                              *extra)  # fmt: skip
+        assert code == 0, err
+        assert load_subject(out).data.emg.floor_rise == expected
+    code, _out, err = run(capsys, "calibrate", str(subject_file), spec, "--output",
+                          str(tmp_path / "x.toml"), "--emg-floor", "-1", "--quiet")  # fmt: skip
+    assert code == 2 and "floor_rise" in err
