@@ -32,6 +32,7 @@ import numpy as np
 
 from nmbc.errors import ConfigError
 from nmbc.model.subject import Subject
+from nmbc.muscle._kernels import TENDON_STRAIN_AT_FMAX
 
 __all__ = [
     "DEFAULT_SPECS",
@@ -56,6 +57,7 @@ KINDS = (
     "c2",
     "delay",
     "max_contraction_velocity",
+    "tendon_strain_at_fmax",
 )
 
 #: Kinds that are model-wide settings (the subject's ``[model]`` table), always ``"global"``.
@@ -137,6 +139,7 @@ class ParameterSpec:
             "c2": (-1.0, 1.0),
             "delay": (0.0, 0.5),
             "max_contraction_velocity": (1.0, 100.0),
+            "tendon_strain_at_fmax": (0.005, 0.3),
         }
         if not self.relative and self.kind in absolute:
             lo, hi = absolute[self.kind]
@@ -152,7 +155,8 @@ class ParameterSpec:
                 )
         if (
             not self.relative
-            and self.kind in ("strength", "optimal_fiber_length", "tendon_slack_length")
+            and self.kind
+            in ("strength", "optimal_fiber_length", "tendon_slack_length", "tendon_strain_at_fmax")
             and self.lower <= 0
         ):
             raise ConfigError(
@@ -179,8 +183,18 @@ PRESETS: dict[str, tuple[ParameterSpec, ...]] = {
     ),
 }
 
+#: Default bounds of the tendon's strain at F_max (compliance), per muscle, when named without
+#: bounds: from gait2392's 3.3 % (a stiffer tendon, 2 %) to 10 % (in vivo Achilles tendon strains
+#: at maximal voluntary force are reported at 5–8 %). Not in a preset: on walk36/walk45 it
+#: lowered the stance fibre speeds by ≈ 30 % but neither brought v_max off its bound nor helped
+#: transfer (docs/calibration.md).
+TENDON_STRAIN_BOUNDS = (0.02, 0.10)
+
 #: Default specs per kind (used when a kind is named without bounds).
-DEFAULT_SPECS: dict[str, ParameterSpec] = {s.kind: s for s in PRESETS["nmbc"]}
+DEFAULT_SPECS: dict[str, ParameterSpec] = {
+    **{s.kind: s for s in PRESETS["nmbc"]},
+    "tendon_strain_at_fmax": ParameterSpec("tendon_strain_at_fmax", *TENDON_STRAIN_BOUNDS),
+}
 
 
 def parse_parameter_list(
@@ -280,6 +294,14 @@ class CalibrationCoordinate:
     upper: float
 
 
+def _value(entry: object, kind: str) -> float:
+    """A muscle's current value of ``kind`` (an optional field left out: the model's default)."""
+    v = getattr(entry, kind)
+    if v is None and kind == "tendon_strain_at_fmax":
+        return TENDON_STRAIN_AT_FMAX
+    return float(v)
+
+
 def resolve_parameters(
     subject: Subject,
     specs: Sequence[ParameterSpec],
@@ -328,7 +350,7 @@ def resolve_parameters(
                 ms = list(names)  # a model setting applies to every muscle
                 values = np.array([getattr(subject.data.model, spec.kind)], dtype=float)
             else:
-                values = np.array([getattr(entries[m], spec.kind) for m in ms], dtype=float)
+                values = np.array([_value(entries[m], spec.kind) for m in ms], dtype=float)
             start = float(values.mean())
             if spec.relative:
                 lo, hi = start * spec.lower, start * spec.upper

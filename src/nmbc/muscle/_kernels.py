@@ -43,7 +43,8 @@ P_STRENGTH = 6  # strength coefficient (scales F_max)
 P_C1 = 7  # neural recursion coefficient C1
 P_C2 = 8  # neural recursion coefficient C2
 P_DELAY = 9  # electromechanical delay, s
-N_PARAMS = 10
+P_TSTRAIN = 10  # tendon strain at F_max (compliance): the curve is read at ε · ε_ref / this
+N_PARAMS = 11
 
 # Integer options.
 O_TENDON = 0  # 0 stiff, 1 elastic (equilibrium by Brent)
@@ -83,6 +84,10 @@ TOE_SCALE = 0.06142
 TOE_RATE = 124.929
 JOIN_FORCE = TOE_SCALE * math.expm1(TOE_RATE * TOE_STRAIN)
 LINEAR_SLOPE = TOE_SCALE * TOE_RATE * math.exp(TOE_RATE * TOE_STRAIN)
+#: Strain at which the analytic tendon curve carries F_max (3.30 %), the reference of P_TSTRAIN:
+#: a unit with P_TSTRAIN = ε0 reads the tendon curve at ε · TENDON_STRAIN_AT_FMAX / ε0, i.e. its
+#: tendon is ε0 / 3.30 % times as compliant (the curve's shape kept, its strain axis stretched).
+TENDON_STRAIN_AT_FMAX = TOE_STRAIN + (1.0 - JOIN_FORCE) / LINEAR_SLOPE
 EPS = np.finfo(np.float64).eps
 
 
@@ -165,6 +170,15 @@ def _tendon_slope_n(eps, tmode, bx, cf, sz):
     if eps <= TOE_STRAIN:
         return TOE_SCALE * TOE_RATE * math.exp(TOE_RATE * eps)
     return LINEAR_SLOPE
+
+
+@jit(inline="always", error_model="numpy")
+def _strain_scale(strain_at_fmax):
+    """Factor on the tendon strain read by the curve, ``ε_ref / ε0`` (1 for the generic tendon;
+    exactly 1.0 when ``ε0`` is :data:`TENDON_STRAIN_AT_FMAX`; 1 for a non-positive ``ε0``)."""
+    if strain_at_fmax > 0.0:
+        return TENDON_STRAIN_AT_FMAX / strain_at_fmax
+    return 1.0
 
 
 @jit(inline="always", error_model="numpy")
@@ -458,14 +472,15 @@ def _stiff_length(lmt, a, lts, h, ceinms, shift):
 
 @jit(error_model="numpy")
 def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping, ceinms, tmode,
-                    sets, bx, cf, sz):  # fmt: skip
+                    sets, bx, cf, sz, tk=1.0):  # fmt: skip
     """Fibre length from the fibre-tendon force equilibrium: (length, status).
 
     The fibre velocity in the equilibrium is ``(l − l_prev)/dt`` (static, 0, on the first frame
     in nmbc mode). nmbc looks first in a narrow bracket around ``l_prev + v_prev dt`` and widens
     it toward the root (the residual falls as the fibre lengthens); CEINMS-RT mode uses CEINMS's
     fixed bracket. Either way Brent's method finds the root; if there is none in the full
-    bracket the stiff-tendon length is returned with ``ST_NO_BRACKET``.
+    bracket the stiff-tendon length is returned with ``ST_NO_BRACKET``. ``tk`` scales the strain
+    the tendon curve reads (:func:`_strain_scale`; 1: the generic tendon).
     """
     lopt_a = lopt * (sets[S_SHIFT] * (1.0 - a) + 1.0)
     x = lmt - lts
@@ -486,7 +501,7 @@ def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping,
     inv_dt = 1.0 / step if step > 0.0 else 0.0
     inv_lopt = 1.0 / lopt
     inv_lopt_a = 1.0 / lopt_a
-    inv_lts = 1.0 / lts
+    inv_lts = tk / lts  # the residual's strain is (l_t − L_slack)·inv_lts: the curve reads tk·ε
     inv_vl = 1.0 / (vmax * lopt)
     # Non-literal int64 (np.int64): a literal -1 makes numba compile _residual_k twice.
     ka = np.int64(-1)
@@ -667,7 +682,7 @@ _elastic_length_inline = jit(inline="always", error_model="numpy")(_elastic_leng
 
 @jit(inline="always", error_model="numpy")
 def _mtu_length(lmt, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damping, opts, sets,
-                bx, cf, sz):  # fmt: skip
+                bx, cf, sz, tk=1.0):  # fmt: skip
     """Fibre length of one unit at one frame (stiff geometry or elastic equilibrium).
 
     Returns
@@ -678,15 +693,16 @@ def _mtu_length(lmt, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damp
     if opts[O_TENDON] == 0:
         return _stiff_length(lmt, a, lts, h, ceinms, sets[S_SHIFT])
     return _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping, ceinms,
-                           opts[O_TENDON_CURVE], sets, bx, cf, sz)  # fmt: skip
+                           opts[O_TENDON_CURVE], sets, bx, cf, sz, tk)  # fmt: skip
 
 
 @jit(error_model="numpy")
 def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf,
-                sz):  # fmt: skip
+                sz, tk=1.0):  # fmt: skip
     """Force, tendon strain, pennation and MTU stiffness given fibre length and velocity.
 
-    The stiffness is computed only with ``opts[O_STIFFNESS] == 1`` (else NaN).
+    The stiffness is computed only with ``opts[O_STIFFNESS] == 1`` (else NaN). The returned
+    strain is the tendon's physical strain; the curve reads ``tk`` times it.
 
     Returns
     -------
@@ -708,7 +724,7 @@ def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, 
         force = 0.0
     elif elastic and status == ST_OK and opts[O_CEINMS] == 0:
         # At equilibrium the tendon force is the unit's force (never negative).
-        force = fmax_s * _tendon_force_n(eps, tmode, bx, cf, sz)
+        force = fmax_s * _tendon_force_n(tk * eps, tmode, bx, cf, sz)
     else:
         fv = _pc_value(bx, cf, sz, C_VELOCITY, vt)
         ff = (
@@ -739,7 +755,7 @@ def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, 
     )
     kf = fmax_s * (dff * c * c + ff * s * s / length)
     if elastic and status == ST_OK:
-        kt = fmax_s * _tendon_slope_n(eps, tmode, bx, cf, sz) / lts
+        kt = fmax_s * _tendon_slope_n(tk * eps, tmode, bx, cf, sz) * tk / lts
         k = kf * kt / (kf + kt) if (kf + kt) != 0.0 else 0.0
     else:
         k = kf
@@ -822,6 +838,7 @@ def _muscle_trajectory(
     lts = prm[P_LTS]
     h = prm[P_LOPT] * math.sin(prm[P_PENN])
     damping = prm[P_DAMP]
+    tk = _strain_scale(prm[P_TSTRAIN])
     ceinms = opts[O_CEINMS] == 1
     tt = np.empty(TRACE_SIZE)
     ll = np.empty(TRACE_SIZE)
@@ -849,7 +866,7 @@ def _muscle_trajectory(
             dt = time[0] if time[0] > 0.0 else 0.01  # CEINMS-RT measures the first step from 0
         length, st = _mtu_length(
             x, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damping, opts, sets, bx,
-            cf, sz,
+            cf, sz, tk,
         )  # fmt: skip
         if ceinms:
             # Spline through the last TRACE_SIZE (time, length) points, newest last.
@@ -865,7 +882,7 @@ def _muscle_trajectory(
         else:
             v = (length - l_prev) / dt if has_prev else 0.0
         force, eps, alpha, k = _mtu_output(
-            x, a, length, v, st, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf, sz
+            x, a, length, v, st, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf, sz, tk
         )
         out_force[i] = force
         out_length[i] = length
@@ -923,6 +940,44 @@ def _estimate_muscles(
             out_status[m],
         )
     return n_bad
+
+
+#: Seconds over which the EMG floor's subtraction ramps in from 0 to 1 after the first frame. The
+#: floor starts at the first sample: a recording (or a window of one) that starts at a muscle's
+#: burst would read the muscle as silent until the floor has dropped, which the bursts of
+#: walk36/walk45 do within 0.2–0.4 s. Measured on both-speed calibrations (stiff tendon): 0.5 s
+#: scored the held-out windows and the other speed as well as or better than 1 s and 2 s.
+FLOOR_SETTLE_S = 0.5
+
+
+@jit(inline="always", error_model="numpy")
+def _floor_weight(elapsed):
+    """Share of the floor subtracted ``elapsed`` seconds after the first frame (0 → 1)."""
+    w = elapsed / FLOOR_SETTLE_S
+    return 1.0 if w >= 1.0 else w
+
+
+@jit(error_model="numpy")
+def _emg_floor(time, x, rise, out):
+    """What the floor subtracts from one channel's excitation, frame by frame.
+
+    The running floor is ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} + rise · Δt_n)`` (it follows
+    every drop at once and rises at most ``rise`` per second); the subtracted amount is
+    ``w_n b_n`` with ``w_n = min(1, (Σ Δt) / FLOOR_SETTLE_S)``. The streaming step computes the
+    same recursion frame by frame.
+    """
+    b = math.nan
+    elapsed = 0.0
+    for i in range(time.shape[0]):
+        v = x[i]
+        if math.isnan(b):
+            b = v
+        else:
+            dt = time[i] - time[i - 1]
+            elapsed += dt
+            up = b + rise * dt
+            b = v if v < up else up
+        out[i] = _floor_weight(elapsed) * b
 
 
 @jit(error_model="numpy")
@@ -994,7 +1049,7 @@ N_OUT = 9
 @jit(error_model="numpy")
 def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, dt, t_now, P,
                 opts, sets, bx, cf, sz, S, ring, hist_u, hist_t, tr_t, tr_l, scratch, S_new,
-                out_torque, out, do_commit):  # fmt: skip
+                out_torque, out, do_commit, floor):  # fmt: skip
     """One frame of the EMG-driven model: excitations → activations → forces → joint torques.
 
     The committed state (``S``, ``ring``, histories, trace) is only read; the new state goes to
@@ -1005,7 +1060,12 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     ----------
     exc
         Channel envelopes ``(n_channels,)``, scaled by ``inv_mvc``. ``clip`` bit 1: negatives
-        set to 0; bit 2: values above 1 set to 1.
+        set to 0; bit 4: minus the channel's running floor (:func:`_emg_floor`); bit 2: values
+        above 1 set to 1 (in that order).
+    floor
+        ``(6, n_channels)``: committed floor (NaN before the first committed frame), tentative
+        floor, rise per second, the channel excitations of this frame (scratch), committed and
+        tentative time since the first frame (s).
     W
         Input → muscle mixing ``(n_muscles, n_inputs)``: the channels' mean (rows sum to 1),
         a synergy's weights, or nothing. Columns beyond ``n_channels`` are always-on inputs of
@@ -1026,20 +1086,34 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     ceinms = opts[O_CEINMS] == 1
     n_bad = 0
     n_tr = ring[R_TIME_COUNT]
+    # Pass 0: channel excitations (the floor is updated once per channel and frame).
+    for c in range(n_ch):
+        x = exc[c] * inv_mvc[c]
+        if x < 0.0 and (clip & 1):
+            x = 0.0
+        if clip & 4:
+            b = floor[0, c]
+            if math.isnan(b):
+                b = x
+                elapsed = 0.0
+            else:
+                up = b + floor[2, c] * dt
+                b = x if x < up else up
+                elapsed = floor[4, c] + dt
+            floor[1, c] = b
+            floor[5, c] = elapsed
+            x = x - _floor_weight(elapsed) * b
+        if x > 1.0 and (clip & 2):
+            x = 1.0
+        floor[3, c] = x
     # Pass 1: excitations and activations.
     for m in range(n_m):
         e = 0.0
         for c in range(n_in):
             if W[m, c] != 0.0:
-                if c < n_ch:
-                    x = exc[c] * inv_mvc[c]
-                    if x < 0.0 and (clip & 1):
-                        x = 0.0
-                    elif x > 1.0 and (clip & 2):
-                        x = 1.0
-                else:
-                    x = 1.0  # always-on input: W[m, c] is the muscle's constant excitation
-                e += W[m, c] * x
+                # Columns past the channels are always-on inputs: W[m, c] is the muscle's
+                # constant excitation.
+                e += W[m, c] * (floor[3, c] if c < n_ch else 1.0)
         out[X_EXCITATION, m] = e
         if P[P_DELAY, m] > 0.0:
             e = _delayed_from_ring(hist_u, hist_t, ring, m, t_now, e, P[P_DELAY, m])
@@ -1081,6 +1155,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         lts = P[P_LTS, m]
         h = lopt * math.sin(P[P_PENN, m])
         damping = P[P_DAMP, m]
+        tk = _strain_scale(P[P_TSTRAIN, m])
         if not (math.isfinite(x) and math.isfinite(a) and dt > 0.0):
             for r in range(N_OUT):
                 if r != X_ACTIVATION and r != X_EXCITATION:
@@ -1096,7 +1171,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         else:
             length, st = _elastic_length_inline(x, a, dt, l_prev, v_prev, has_prev, lopt, lts, h,
                                                 damping, ceinms, opts[O_TENDON_CURVE], sets, bx,
-                                                cf, sz)  # fmt: skip
+                                                cf, sz, tk)  # fmt: skip
         if ceinms:
             # Slope of the spline through the stored points and the new one (weights above).
             v = 0.0
@@ -1105,7 +1180,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         else:
             v = (length - l_prev) / dt if has_prev else 0.0
         force, eps, alpha, k = _mtu_output(x, a, length, v, st, fmax_s, lopt, lts, h, damping,
-                                           opts, sets, bx, cf, sz)  # fmt: skip
+                                           opts, sets, bx, cf, sz, tk)  # fmt: skip
         out[X_FORCE, m] = force
         out[X_LENGTH, m] = length
         out[X_VELOCITY, m] = v
@@ -1128,6 +1203,10 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         out_torque[j] = tq
     if do_commit:
         _commit(S, S_new, ring, hist_u, hist_t, tr_t, tr_l, t_now, out, ceinms)
+        if clip & 4:
+            for c in range(n_ch):
+                floor[0, c] = floor[1, c]
+                floor[4, c] = floor[5, c]
     return n_bad
 
 
@@ -1205,7 +1284,8 @@ H_I_DOF = 27
 H_I_MASK = 28
 H_I_RING = 29
 H_I_CLIP = 30
-N_HEADER = 31
+H_F_FLOOR = 31  # (6, n_channels): EMG floor state (see _model_step)
+N_HEADER = 32
 
 
 @jit(error_model="numpy")
@@ -1265,6 +1345,8 @@ def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
     o = ib[H_I_RING]
     ring = ib[o : o + N_RING]
     clip = ib[ib[H_I_CLIP]]
+    o = ib[H_F_FLOOR]
+    floor = fb[o : o + 6 * nch].reshape((6, nch))
     return _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, mask, dt, t_now, P,
                        opts, sets, bx, cf, sz, S, ring, hist_u, hist_t, tr_t, tr_l, scratch, S_new,
-                       torque, out, do_commit)  # fmt: skip
+                       torque, out, do_commit, floor)  # fmt: skip
