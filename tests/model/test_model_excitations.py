@@ -90,9 +90,14 @@ def test_a_zero_excitation_leaves_only_the_passive_force() -> None:
     np.testing.assert_array_equal(est5.forces["soleus_r"], est.forces["soleus_r"])
 
 
+@pytest.mark.parametrize("floor_rise", [None, 0.05])
 @pytest.mark.parametrize("tendon", ["elastic", "stiff"])
-def test_streaming_step_honours_the_sources_sample_for_sample(tendon: str) -> None:
-    model = EmgDrivenModel(Subject.from_dict(data(SOURCES, tendon=tendon)), geometry=leg_geometry())
+def test_streaming_step_honours_the_sources_sample_for_sample(tendon: str, floor_rise) -> None:
+    """Also with the run-time EMG floor (issue 16), whose state is per input column."""
+    d = data(SOURCES, tendon=tendon)
+    if floor_rise is not None:
+        d["emg"]["floor_rise"] = floor_rise
+    model = EmgDrivenModel(Subject.from_dict(d), geometry=leg_geometry())
     trial = walking()
     est = model.estimate(trial)
     stepper = model.stepper(min_dt=0.01)

@@ -828,7 +828,7 @@ class ModelStepper:
             (kern.H_F_HT, (size,)), (kern.H_F_TRT, (kern.TRACE_SIZE,)),
             (kern.H_F_TRL, (n_m, kern.TRACE_SIZE)), (kern.H_F_SCR, (6, kern.TRACE_SIZE)),
             (kern.H_F_OUT, (kern.N_OUT, n_m)), (kern.H_F_TQ, (n_dof,)), (kern.H_F_L, (n_geo,)),
-            (kern.H_F_R, (n_geo, n_c)), (kern.H_F_FLOOR, (6, n_ch)),
+            (kern.H_F_R, (n_geo, n_c)), (kern.H_F_FLOOR, (6, n_in)),  # n_in: as H_NCH
         ]  # fmt: skip
         iblocks = [
             (kern.H_I_OPTS, self._opts.shape), (kern.H_I_SZ, self._sz.shape),
