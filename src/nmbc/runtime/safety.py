@@ -1,41 +1,39 @@
-"""Fault detection and the last guard on the exoskeleton command.
+"""Fault detection on every input sample and every estimate (:class:`SafetyMonitor`).
 
-Two objects:
+The monitor checks non-finite values, a stream that goes silent (watchdog, default 50 ms),
+dropped samples (gaps in the time stamps), time stamps that do not increase, joint angles out of
+range, saturated or disconnected (flat-line) EMG, a stream's rate against the one it declares,
+a jump in the estimated torque and a model that fails. The first fault latches the monitor; it
+stays tripped until :meth:`SafetyMonitor.reset`, which is refused while a fault condition is
+still present. Every fault is recorded as a :class:`~nmbc.runtime.faults.Fault` with the time it
+was detected, its cause, the stream and channel, and the offending sample's time stamp.
 
-* :class:`SafetyMonitor` checks every input sample and every estimate: non-finite values, a
-  stream that goes silent (watchdog, default 50 ms), dropped samples (gaps in the time stamps),
-  time stamps that do not increase, joint angles out of range, saturated or disconnected
-  (flat-line) EMG, a jump in the estimated torque, a model that fails. The first fault latches
-  the monitor; it stays tripped until :meth:`SafetyMonitor.reset`, which is refused while a
-  fault condition is still present. Every fault is recorded as a :class:`Fault` with the time
-  it was detected, its cause, the stream and channel, and the offending sample's time stamp.
-* :class:`CommandGuard` is what the command passes through last, whatever computed it: the
-  command is always within ``±limit`` and changes by at most ``rate_limit × period`` per tick.
-  While tripped (or stopping) its target is zero, so the command ramps to zero at the rate limit
-  (``limit / rate_limit`` at most: 40 ms with the defaults) and stays exactly zero.
-
-Settings a user edits live in a TOML file validated by :class:`SafetyConfig`.
+The settings are :class:`~nmbc.runtime.safety_config.SafetyConfig`; the command's last guard
+is :class:`~nmbc.runtime.guard.CommandGuard`. Both are re-exported here, where they were.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from enum import StrEnum
-from os import PathLike
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from nmbc._files import read_text
-from nmbc.errors import ConfigError
-from nmbc.io.plausibility import JOINT_RANGES_DEG
 from nmbc.runtime import _kernels as K  # noqa: N812
+from nmbc.runtime.faults import CONDITIONS, Fault, FaultCause
+from nmbc.runtime.guard import CommandGuard
+from nmbc.runtime.safety_config import (
+    ACTUATOR_LIMIT_NM,
+    DEFAULT_ANGLE_RANGES_DEG,
+    MAX_RATE_LIMIT_NM_S,
+    SafetyConfig,
+    SafetySource,
+    effective_safety_config,
+    load_safety_config,
+)
 
 __all__ = [
     "ACTUATOR_LIMIT_NM",
@@ -52,274 +50,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-# Generous physical bounds per coordinate (side suffix removed), in degrees: the ranges the
-# offline readers call plausible (nmbc.io.plausibility), so a file and a stream are judged alike.
-DEFAULT_ANGLE_RANGES_DEG: dict[str, tuple[float, float]] = dict(JOINT_RANGES_DEG)
-_FALLBACK_RANGE_DEG = (-180.0, 180.0)
-
-
-class FaultCause(StrEnum):
-    """Why the command was latched to zero."""
-
-    NONFINITE = "nonfinite_sample"
-    SILENT = "stream_silent"
-    DROPPED = "dropped_samples"
-    TIMESTAMPS = "timestamps_not_increasing"
-    ANGLE_RANGE = "angle_out_of_range"
-    EMG_SATURATED = "emg_saturated"
-    EMG_DISCONNECTED = "emg_disconnected"
-    ESTIMATE_JUMP = "estimate_jump"
-    ESTIMATE_NONFINITE = "estimate_nonfinite"
-    MODEL_ERROR = "model_error"
-    COMMAND_NONFINITE = "command_nonfinite"
-    ASSISTANCE = "assistance_fault"
-    STAGE_ERROR = "stage_error"
-    OPERATOR = "operator"
-    STREAM_RECONNECTED = "stream_reconnected"
-    STREAM_CHANGED = "stream_changed"
-    RATE_MISMATCH = "rate_mismatch"
-
-
-# Faults that describe a condition which can persist; a reset is refused while one is present.
-# The others are events (a gap, a jump): over as soon as they happen.
-_CONDITIONS = {
-    FaultCause.NONFINITE,
-    FaultCause.SILENT,
-    FaultCause.ANGLE_RANGE,
-    FaultCause.EMG_SATURATED,
-    FaultCause.EMG_DISCONNECTED,
-    FaultCause.ESTIMATE_NONFINITE,
-    FaultCause.RATE_MISMATCH,
-}
-
-
-@dataclass(frozen=True)
-class Fault:
-    """One recorded fault.
-
-    Attributes
-    ----------
-    time
-        Local clock time (s) when it was detected.
-    cause
-        What happened.
-    stream
-        The stream or stage: an input stream's name, ``"excitations"``, ``"model"``,
-        ``"assistance"`` or ``"operator"``.
-    detail
-        A sentence for people, with the numbers.
-    channel
-        Channel, coordinate or degree of freedom, if one is to blame.
-    sample_time
-        Time stamp (s) of the offending sample, if any.
-    """
-
-    time: float
-    cause: FaultCause
-    stream: str
-    detail: str
-    channel: str | None = None
-    sample_time: float | None = None
-
-    def to_dict(self) -> dict[str, object]:
-        """JSON-ready form."""
-        return {
-            "time": self.time,
-            "cause": str(self.cause),
-            "stream": self.stream,
-            "channel": self.channel,
-            "sample_time": self.sample_time,
-            "detail": self.detail,
-        }
-
-
-#: The actuator's own torque limit (N·m): no setting may command more.
-ACTUATOR_LIMIT_NM = 100.0
-#: Largest rate limit a setting may give (N·m/s): 10 N·m per 1 ms tick, the actuator's whole
-#: range in 20 ms. A rate limit is a safety setting only if it is finite.
-MAX_RATE_LIMIT_NM_S = 10000.0
-
-
-class SafetyConfig(BaseModel):
-    """Safety settings (the ``[safety]`` file given to ``nmbc run --safety``).
-
-    Units are in the field names; angles are in degrees here because people write them so.
-    Every setting has finite bounds (NaN and infinity are refused): a file must not be able to
-    switch a check off by making its threshold unreachable.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    schema_version: int = Field(1, ge=1, le=1)
-    limit_nm: float = Field(40.0, gt=0.0, le=ACTUATOR_LIMIT_NM, description="|command| bound, N·m")
-    rate_limit_nm_s: float = Field(
-        1000.0, gt=0.0, le=MAX_RATE_LIMIT_NM_S, description="|d command / dt| bound, N·m/s"
-    )
-    # The assistance refuses estimates older than this too (nmbc run): a stride is about 1 s.
-    watchdog_s: float = Field(0.05, gt=0.0, le=1.0, description="an input silent this long trips")
-    max_dropped_samples: int = Field(
-        0, ge=0, le=1000, description="missing samples tolerated in one gap of a regular stream"
-    )
-    gap_tolerance: float = Field(
-        0.5, gt=0.0, lt=1.0, description="timing jitter allowed, as a fraction of a period"
-    )
-    angle_ranges_deg: dict[str, tuple[float, float]] = Field(
-        default_factory=dict,
-        description="allowed range per coordinate (or per coordinate without _r/_l), degrees",
-    )
-    emg_full_scale: float | None = Field(
-        None,
-        gt=0.0,
-        le=1e9,
-        description="amplifier full scale in the raw stream's units (saturation)",
-    )
-    saturation_s: float = Field(0.02, gt=0.0, le=1.0, description="at full scale this long trips")
-    max_excitation: float = Field(
-        2.0, gt=0.0, le=10.0, description="excitation above this is saturation"
-    )
-    flat_s: float = Field(0.25, gt=0.0, le=10.0, description="a channel unchanged this long trips")
-    flat_tolerance: float = Field(
-        0.0, ge=0.0, le=1e9, description="change at or below this is no change"
-    )
-    # A stream's rate is measured by arrival over windows of this length: liblsl delivers in
-    # bursts, and time stamps cannot tell (a driver stamping chunks with the declared rate
-    # makes them agree with it whatever the real rate). 20 % catches a stream declared at half
-    # or twice its rate; a few % of burstiness over 2 s under load does not trip it.
-    rate_window_s: float = Field(
-        2.0, ge=0.5, le=60.0, description="window over which a stream's rate is measured, s"
-    )
-    rate_tolerance: float = Field(
-        0.2, gt=0.0, le=0.5, description="measured vs declared rate, relative difference"
-    )
-    # The EMG-driven model (CEINMS-RT's calibrated subject, walk36 at 100 Hz) steps by up to
-    # 50 N·m between frames at a few instants; inverse dynamics by up to 12 N·m. 75 N·m catches
-    # glitches, not walking. The command's rate limit bounds what any step can do anyway.
-    estimate_jump_nm: float = Field(
-        75.0, gt=0.0, le=1000.0, description="torque step between estimates"
-    )
-
-    @field_validator("angle_ranges_deg")
-    @classmethod
-    def _ordered(cls, v: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
-        for name, (lo, hi) in v.items():
-            if not (math.isfinite(lo) and math.isfinite(hi) and -360.0 <= lo < hi <= 360.0):
-                raise ValueError(
-                    f"range of '{name}' must be two finite numbers, -360 <= low < high <= 360"
-                )
-        return v
-
-    def angle_range(self, coordinate: str) -> tuple[float, float]:
-        """Allowed range of a coordinate in rad (exact name, then without side, then default)."""
-        base = coordinate[:-2] if coordinate.endswith(("_r", "_l")) else coordinate
-        for key in (coordinate, base):
-            if key in self.angle_ranges_deg:
-                lo, hi = self.angle_ranges_deg[key]
-                return math.radians(lo), math.radians(hi)
-        lo, hi = DEFAULT_ANGLE_RANGES_DEG.get(base, _FALLBACK_RANGE_DEG)
-        return math.radians(lo), math.radians(hi)
-
-
-def _validation_message(exc: ValidationError, prefix: str = "") -> str:
-    first = exc.errors()[0]
-    loc = prefix + ".".join(str(x) for x in first["loc"])
-    return f"{loc}: {first['msg']} (got {first.get('input')!r})"
-
-
-@dataclass(frozen=True)
-class SafetySource:
-    """Where an effective safety setting came from (``nmbc run`` reports it)."""
-
-    value: float
-    source: str  # "default", "file" or the option's name
-    overruled: str = ""  # what was less restrictive and not used, for people
-
-
-def effective_safety_config(
-    base: SafetyConfig,
-    *,
-    file: str | None = None,
-    limit_nm: float | None = None,
-    rate_limit_nm_s: float | None = None,
-) -> tuple[SafetyConfig, dict[str, SafetySource]]:
-    """The safety settings a run uses: the most restrictive of the file's and the options'.
-
-    A safety file is what a lab writes once for a device and a person; an option given on
-    the command line may tighten it, never loosen it (a typo such as ``--limit 400`` must not
-    undo the file's ``limit_nm = 10``). The result is validated again as a whole.
-
-    Parameters
-    ----------
-    base
-        The file's settings (or the defaults when there is no file).
-    file
-        The file's name (``None``: no file, ``base`` holds the defaults).
-    limit_nm, rate_limit_nm_s
-        ``--limit`` and ``--rate-limit`` (``None``: not given).
-
-    Returns
-    -------
-    tuple
-        The validated settings, and for ``limit_nm`` and ``rate_limit_nm_s`` where their value
-        came from.
-
-    Raises
-    ------
-    ConfigError
-        Naming the option and the bound it breaks.
-    """
-    given_in_file = set() if file is None else set(base.model_fields_set)
-    out: dict[str, Any] = base.model_dump()
-    sources: dict[str, SafetySource] = {}
-    for key, option, value in (
-        ("limit_nm", "--limit", limit_nm),
-        ("rate_limit_nm_s", "--rate-limit", rate_limit_nm_s),
-    ):
-        current = float(getattr(base, key))
-        origin = "file" if key in given_in_file else "default"
-        if value is None:
-            sources[key] = SafetySource(current, origin)
-            continue
-        try:
-            SafetyConfig.model_validate({key: value})
-        except ValidationError as exc:
-            raise ConfigError(f"{option}: {_validation_message(exc)}") from None
-        if origin == "file" and current <= value:
-            overruled = f"{option} {value:g} is less restrictive than {file}'s {current:g}"
-            sources[key] = SafetySource(current, "file", overruled)
-        else:
-            out[key] = float(value)
-            overruled = f"{file}'s {current:g} is less restrictive" if origin == "file" else ""
-            sources[key] = SafetySource(float(value), option, overruled)
-    try:
-        return SafetyConfig.model_validate(out), sources
-    except ValidationError as exc:  # pragma: no cover - each part was validated above
-        raise ConfigError(f"safety settings: {_validation_message(exc)}") from None
-
-
-def load_safety_config(path: str | PathLike[str]) -> SafetyConfig:
-    """Read a safety TOML file (keys at top level or under ``[safety]``).
-
-    Raises
-    ------
-    ConfigError
-        Naming the file, the field path and the bad value.
-    """
-    p = Path(path)
-    text = read_text(p, what="safety file", error=ConfigError, max_bytes=1024**2)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
-    if "safety" in data and isinstance(data["safety"], dict):
-        data = data["safety"]
-        prefix = "safety."
-    else:
-        prefix = ""
-    try:
-        return SafetyConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(f"{p}: {_validation_message(exc, prefix)}") from None
 
 
 @dataclass
@@ -491,7 +221,7 @@ class SafetyMonitor:
         key = (cause, stream, channel)
         self.counts[str(cause)] = self.counts.get(str(cause), 0) + 1
         fault = Fault(now, cause, stream, detail, channel, sample_time)
-        if cause in _CONDITIONS:
+        if cause in CONDITIONS:
             self._active.setdefault(key, fault)
         self._tripped = True
         if key in self._seen:
@@ -827,62 +557,3 @@ class SafetyMonitor:
         for st in self._streams.values():
             if st.last_receive != st.last_receive:
                 st.last_receive = now
-
-
-class CommandGuard:
-    """``±limit`` and rate limit on the command; ramps to zero while tripped.
-
-    Parameters
-    ----------
-    n
-        Number of commanded degrees of freedom.
-    limit
-        |command| bound in N·m.
-    rate_limit
-        |change| bound in N·m/s.
-    period
-        Tick period in s: the command changes by at most ``rate_limit × period`` per tick.
-    """
-
-    def __init__(self, n: int, limit: float, rate_limit: float, period: float) -> None:
-        if not (limit > 0 and rate_limit > 0 and period > 0):
-            raise ValueError("limit, rate_limit and period must be positive")
-        self.limit = float(limit)
-        self.rate_limit = float(rate_limit)
-        self.period = float(period)
-        self.max_step = self.rate_limit * self.period
-        self.command = np.zeros(n)
-        self._cmd = [0.0] * n  # plain floats: for one or two sides, faster than numpy calls
-
-    def step(self, target: np.ndarray, zero: bool = False) -> np.ndarray:
-        """Move the command toward ``target`` (zero if ``zero`` or not finite); returns it."""
-        lim, dmax, cmd = self.limit, self.max_step, self._cmd
-        for i in range(len(cmd)):
-            x = 0.0 if zero else float(target[i])
-            if x != x or x == math.inf or x == -math.inf:
-                x = 0.0
-            elif x > lim:
-                x = lim
-            elif x < -lim:
-                x = -lim
-            c = cmd[i]
-            d = x - c
-            if d > dmax:
-                c += dmax
-            elif d < -dmax:
-                c -= dmax
-            else:
-                c = x  # exact: reaches the target (and zero) without rounding residue
-            cmd[i] = c
-        self.command[:] = cmd
-        return self.command
-
-    def set_command(self, command: np.ndarray) -> None:
-        """Take over a command computed elsewhere (the compiled command path's), N·m."""
-        self._cmd = [float(c) for c in command]
-        self.command[:] = self._cmd
-
-    @property
-    def at_zero(self) -> bool:
-        """Whether every command is exactly zero."""
-        return not any(self._cmd)
