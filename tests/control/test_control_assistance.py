@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from nmbc.control.assistance import (
     Assistance,
+    AssistanceFault,
     AssistanceParams,
     BilateralAssistance,
-    Fault,
 )
 from nmbc.errors import ConfigError, SafetyTrip
 from reference.control_reference import assistance_reference
@@ -74,12 +74,12 @@ def test_nonfinite_input_latches_zero_until_reset(bad: float) -> None:
     a = Assistance(FAST)
     assert a.step(-60.0) == pytest.approx(-30.0)
     assert a.step(bad) == 0.0
-    assert a.fault is Fault.NONFINITE_INPUT
+    assert a.fault is AssistanceFault.NONFINITE_INPUT
     assert a.step(-60.0) == 0.0  # latched
     with pytest.raises(SafetyTrip, match="NONFINITE_INPUT"):
         a.require_ok()
     a.reset()
-    assert a.fault is Fault.NONE
+    assert a.fault is AssistanceFault.NONE
     assert a.step(-60.0) == pytest.approx(-30.0)
 
 
@@ -87,7 +87,7 @@ def test_stale_input_is_a_fault() -> None:
     a = Assistance(AssistanceParams(max_input_age=0.05, rate_limit=1e9))
     assert a.step(-50.0, age=0.01) == pytest.approx(-30.0)
     assert a.step(-50.0, age=0.2) == 0.0
-    assert a.fault is Fault.STALE_INPUT
+    assert a.fault is AssistanceFault.STALE_INPUT
     assert a.step(-50.0, age=0.0) == 0.0
 
 
@@ -99,7 +99,7 @@ def test_external_trip_and_support_ratio_change() -> None:
     with pytest.raises(ConfigError, match="support_ratio"):
         a.set_support_ratio(2.0)
     a.trip("test")
-    assert a.fault is Fault.EXTERNAL and a.command == 0.0
+    assert a.fault is AssistanceFault.EXTERNAL and a.command == 0.0
     assert a.step(-50.0) == 0.0
 
 
@@ -112,14 +112,17 @@ def test_run_equals_step_by_step() -> None:
     batch = a.run(tau)
     one = np.array([b.step(t) for t in tau])
     np.testing.assert_array_equal(batch, one)
-    assert a.fault is Fault.NONFINITE_INPUT and np.all(batch[300:] == 0)
+    assert a.fault is AssistanceFault.NONFINITE_INPUT and np.all(batch[300:] == 0)
 
 
 def test_bilateral_sides_are_independent() -> None:
     b = BilateralAssistance(FAST)
     out = b.step([-60.0, math.nan])
     np.testing.assert_allclose(out, [-30.0, 0.0])
-    assert b.faults == {"ankle_angle_r": Fault.NONE, "ankle_angle_l": Fault.NONFINITE_INPUT}
+    assert b.faults == {
+        "ankle_angle_r": AssistanceFault.NONE,
+        "ankle_angle_l": AssistanceFault.NONFINITE_INPUT,
+    }
     np.testing.assert_allclose(b.step([-60.0, -60.0]), [-30.0, 0.0])
     b.reset()
     np.testing.assert_allclose(b.step([-60.0, -60.0]), [-30.0, -30.0])

@@ -42,11 +42,6 @@ def _parse_map(text: str | None, option: str) -> dict[str, str]:
     return out
 
 
-def _check_range(value: float, lo: float, hi: float, option: str, unit: str = "") -> None:
-    if not (math.isfinite(value) and lo <= value <= hi):
-        raise ConfigError(f"{option} must be between {lo:g} and {hi:g}{unit}, got {value:g}")
-
-
 def _status_line(st: Any, dof_names: tuple[str, ...], support_ratio: float) -> str:
     cmd = "  ".join(
         f"{d.replace('ankle_angle_', 'ankle ')} {c:+6.1f}"
@@ -67,7 +62,7 @@ def _status_line(st: Any, dof_names: tuple[str, ...], support_ratio: float) -> s
     )
 
 
-def _start_operator_input(loop: Any) -> None:
+def _start_operator_input(loop: Any) -> None:  # a Session or a RealtimeLoop
     """r + Enter requests a fault reset, q + Enter stops (only when stdin is a terminal)."""
     if not sys.stdin or not sys.stdin.isatty():
         return
@@ -230,6 +225,24 @@ def _ignore_early_resets() -> Any:
     return signal.signal(signal.SIGUSR1, early)
 
 
+#: How ``nmbc run`` names the session's parameters (error messages name the option).
+OPTION_NAMES = {
+    "support_ratio": "--support-ratio",
+    "limit_nm": "--limit",
+    "rate_limit_nm_s": "--rate-limit",
+    "rate_hz": "--rate",
+    "model_rate_hz": "--model-rate",
+    "emg_input": "--emg-input",
+    "angle_units": "--angle-units",
+    "command_path": "--command-path",
+    "exo_condition": "--exo-condition",
+    "assist": "--assist",
+    "emg_source_id": "--emg-source-id",
+    "angle_source_id": "--angle-source-id",
+    "duration": "--duration",
+}
+
+
 def _run(
     *,
     subject: Path,
@@ -262,211 +275,73 @@ def _run(
     resolve_timeout: float,
     json_out: bool,
 ) -> None:
-    """The body of ``nmbc run`` (see :func:`run_command`)."""
-    from nmbc.runtime import components
-    from nmbc.runtime.clock import MonotonicClock, realtime_priority
-    from nmbc.runtime.loop import LoopConfig, RealtimeLoop
-    from nmbc.runtime.lsl import open_sink, open_source
-    from nmbc.runtime.recording import RecordingWriter
-    from nmbc.runtime.safety import SafetyConfig, effective_safety_config, load_safety_config
+    """The body of ``nmbc run`` (see :func:`run_command`): a :class:`nmbc.runtime.Session`."""
+    from nmbc.runtime.session import Session
 
-    _check_range(support_ratio, 0.0, 1.0, "--support-ratio")
-    if command_path not in ("auto", "compiled", "python"):
-        raise ConfigError(f"--command-path must be auto, compiled or python, got {command_path!r}")
-    if limit is not None:
-        _check_range(limit, 1e-9, 100.0, "--limit", " N·m")
-    _check_range(rate, 1.0, 10000.0, "--rate", " Hz")
-    if rate_limit is not None and not (math.isfinite(rate_limit) and rate_limit > 0):
-        raise ConfigError(f"--rate-limit must be a positive number of N·m/s, got {rate_limit:g}")
-    if not (math.isfinite(model_rate) and 0 <= model_rate <= rate):
-        raise ConfigError(
-            f"--model-rate must be between 0 and --rate ({rate:g} Hz), got {model_rate:g}"
-        )
-    if emg_input not in ("auto", "raw", "envelope"):
-        raise ConfigError(f"--emg-input must be auto, raw or envelope, got {emg_input!r}")
-    if angle_units not in ("auto", "deg", "rad"):
-        raise ConfigError(f"--angle-units must be auto, deg or rad, got {angle_units!r}")
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"--duration must be a positive number of seconds, got {duration:g}")
-    if not subject.is_file():
-        raise ConfigError(f"{subject}: subject file not found")
-    if record is not None:
-        RecordingWriter.check_new(record)  # now, not after the model is built and compiled
-    exo = exo_condition or ("assisted" if support_ratio > 0 else "non-assisted")
-    if exo not in ("assisted", "non-assisted"):
-        raise ConfigError(f"--exo-condition must be assisted or non-assisted, got {exo!r}")
-    emg_rename = _parse_map(emg_map, "--emg-map")
-    angle_rename = _parse_map(angle_map, "--angle-map")
-    base = load_safety_config(safety_file) if safety_file else SafetyConfig()
-    # The most restrictive of the file and the options (docs/runtime.md, *Safety*), validated.
-    safety, safety_from = effective_safety_config(
-        base,
-        file=str(safety_file) if safety_file else None,
+    session = Session(
+        subject,
+        emg_stream=emg_stream,
+        angle_stream=angle_stream,
+        angle_type=angle_type or None,
+        emg_source_id=emg_source_id,
+        angle_source_id=angle_source_id,
+        support_ratio=support_ratio,
         limit_nm=limit,
         rate_limit_nm_s=rate_limit,
+        record=record,
+        exo_condition=exo_condition,
+        name=name,
+        simulate_actuator=simulate_actuator,
+        actuator_config=actuator_config,
+        assist=tuple(d.strip() for d in assist.split(",") if d.strip()) if assist else None,
+        model_rate_hz=model_rate or None,
+        rate_hz=rate,
+        emg_input=emg_input,
+        emg_map=_parse_map(emg_map, "--emg-map"),
+        angle_map=_parse_map(angle_map, "--angle-map"),
+        angle_units=angle_units,
+        safety=safety_file,
+        outlet_prefix=outlet_prefix,
+        realtime=realtime,
+        cpu=cpu,
+        command_path=command_path,
+        resolve_timeout=resolve_timeout,
+        names=OPTION_NAMES,
     )
-    limit, rate_limit = safety.limit_nm, safety.rate_limit_nm_s
-    safety_report = {
-        k: {"value": v.value, "from": v.source, **({"note": v.overruled} if v.overruled else {})}
-        for k, v in safety_from.items()
-    }
-    for key, src in safety_from.items():
-        if src.overruled:
-            log.warning("%s = %g from %s (%s)", key, src.value, src.source, src.overruled)
-    period = 1.0 / rate
-
-    # The stages first: without them there is nothing to run (and no stand-in).
-    subj = components.load_subject(subject)
-    model = components.build_model(subj)
-    if assist:
-        dofs = tuple(d.strip() for d in assist.split(",") if d.strip())
-    else:
-        dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle"))
-    if not dofs:
-        raise ConfigError(
-            f"no ankle among the model's degrees of freedom ({', '.join(model.dof_names)}); "
-            "name the assisted ones with --assist"
-        )
-    missing = [d for d in dofs if d not in model.dof_names]
-    if missing:
-        raise ConfigError(
-            f"--assist: {', '.join(missing)} not among the model's degrees of freedom"
-        )
-    assistance = components.build_assistance(
-        dofs,
-        support_ratio=support_ratio,
-        limit=limit,
-        rate_limit=rate_limit,
-        period=period,
-        max_input_age=safety.watchdog_s,
-    )
-    actuator = (
-        components.build_actuator(dofs, period=period, config=actuator_config)
-        if simulate_actuator
-        else None
-    )
-
-    log.info("resolving the EMG stream %s", emg_stream)
-    emg = open_source(
-        emg_stream,
-        stream_type="EMG",
-        channel_names=model.channel_names,
-        mapping=emg_rename,
-        kind="emg",
-        timeout=resolve_timeout,
-        source_id=emg_source_id,
-        source_id_option="--emg-source-id",
-    )
-    kind = emg_input
-    if kind == "auto":
-        tag = emg.description.extra.get("processing")
-        kind = tag if tag in ("raw", "envelope") else "raw"
-        if tag not in ("raw", "envelope") and not emg.nominal_rate >= 500.0:
-            raise ConfigError(
-                f"EMG stream '{emg_stream}' ({emg.nominal_rate:g} Hz) does not say whether it "
-                "carries raw EMG or envelopes (no desc/nmbc/processing), and raw EMG needs at "
-                "least 500 Hz: pass --emg-input envelope if it carries envelopes"
-            )
-    stage = components.build_emg_stage(subj, emg.channel_names, emg.nominal_rate, kind)
-    coords = tuple(dict.fromkeys([*model.coordinate_names, *(dofs if actuator else ())]))
-    angles = open_source(
-        angle_stream,
-        stream_type=angle_type or None,
-        channel_names=coords,
-        mapping=angle_rename,
-        kind="angles",
-        angle_units=None if angle_units == "auto" else angle_units,
-        timeout=resolve_timeout,
-        source_id=angle_source_id,
-        source_id_option="--angle-source-id",
-    )
-    bio_sink = open_sink(f"{outlet_prefix}_torque_biological", model.dof_names)
-    cmd_sink = open_sink(f"{outlet_prefix}_command", dofs, nominal_rate=rate)
-    act_sink = open_sink(f"{outlet_prefix}_actuator", dofs, nominal_rate=rate) if actuator else None
-    recorder = None
-    if record is not None:
-        recorder = RecordingWriter(
-            record,
-            {
-                "subject": str(subject.resolve()),
-                "subject_name": str(getattr(subj, "name", "") or subject.stem),
-                "name": name or record.name,
-                "support_ratio": support_ratio,
-                "exo_condition": exo,
-                "emg_stream": emg_stream,
-                "angle_stream": angle_stream,
-                "emg_input": kind,
-                "rate_hz": rate,
-                "model_rate_hz": model_rate or None,
-                "safety": safety.model_dump(),
-                "safety_from": safety_report,
-                "argv": sys.argv,
-            },
-        )
-    if command_path == "auto":
-        import platform
-
-        compilable = (
-            platform.machine().lower() in ("x86_64", "amd64")
-            and hasattr(assistance, "compiled_parts")
-            and (actuator is None or hasattr(actuator, "compiled_parts"))
-        )
-        command_path = "compiled" if compilable else "python"
-    log.info("command path: %s", command_path)
-    loop = RealtimeLoop(
-        emg_source=emg,
-        angle_source=angles,
-        emg_stage=stage,
-        model=model,
-        assistance=assistance,
-        clock=MonotonicClock(),
-        config=LoopConfig(
-            rate_hz=rate, model_rate_hz=model_rate or None, command_path=command_path
-        ),
-        safety=safety,
-        biological_sink=bio_sink,
-        command_sink=cmd_sink,
-        actuator=actuator,
-        actuator_sink=act_sink,
-        recorder=recorder,
-    )
-    _start_operator_input(loop)
-    with realtime_priority(realtime, cpu=cpu) as granted:
-        for done in granted:
-            log.info("loop thread: %s", done)
-        report = _run_with_status(loop, duration, dofs, support_ratio, live=not json_out)
-    report.extra["priority"] = ", ".join(granted) or "normal"
-    report.extra["safety"] = safety_report
+    session.check()  # every option, before the model is built and compiled
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ConfigError(f"--duration must be a positive number of seconds, got {duration:g}")
+    with session:  # builds the stages, opens the streams, outlets and recording
+        _start_operator_input(session)
+        report = _run_with_status(session, duration, support_ratio, live=not json_out)
+    safety_report = report.extra["safety"]
     if json_out:
         print_json(report.to_dict())
-    else:
-        _print_report(report)
+        return
+    _print_report(report)
+    console.print(
+        "limits: "
+        + ", ".join(
+            f"{key} {v['value']:g} ({v['from']}{'; ' + v['note'] if 'note' in v else ''})"
+            for key, v in safety_report.items()
+        ),
+        highlight=False,
+    )
+    if report.missed_fraction > 0.01 and "FIFO" not in report.extra["priority"]:
         console.print(
-            "limits: "
-            + ", ".join(
-                f"{key} {v['value']:g} ({v['from']}{'; ' + v['note'] if 'note' in v else ''})"
-                for key, v in safety_report.items()
-            ),
-            highlight=False,
+            "[yellow]more than 1 % of deadlines missed[/] at normal priority: on a busy "
+            "machine SCHED_FIFO keeps them (allow it, e.g. CAP_SYS_NICE; docs/runtime.md)"
         )
-        if report.missed_fraction > 0.01 and not any("FIFO" in g for g in granted):
-            console.print(
-                "[yellow]more than 1 % of deadlines missed[/] at normal priority: on a busy "
-                "machine SCHED_FIFO keeps them (allow it, e.g. CAP_SYS_NICE; docs/runtime.md)"
-            )
-        if record is not None:
-            console.print(
-                f"recorded in {record} (export: nmbc recording export {record} --output OUT)"
-            )
+    if record is not None:
+        console.print(f"recorded in {record} (export: nmbc recording export {record} --output OUT)")
 
 
-def _run_with_status(
-    loop: Any, duration: float | None, dofs: tuple[str, ...], ratio: float, live: bool
-):
+def _run_with_status(session: Any, duration: float | None, ratio: float, live: bool):
     if not live:
-        return loop.run(duration)
+        return session.run(duration)
     from rich.live import Live
 
+    loop, dofs = session.loop, session.dofs
     done = threading.Event()
     with Live("starting…", console=err_console, refresh_per_second=4, transient=False) as view:
 
@@ -479,7 +354,7 @@ def _run_with_status(
         t = threading.Thread(target=refresh, name="nmbc-status", daemon=True)
         t.start()
         try:
-            return loop.run(duration)
+            return session.run(duration)
         finally:
             done.set()
             t.join(timeout=1.0)

@@ -15,10 +15,10 @@ See ``docs/control.md``.
 
 from nmbc.control.assistance import (
     Assistance,
+    AssistanceFault,
     AssistanceParams,
     AssistanceState,
     BilateralAssistance,
-    Fault,
 )
 from nmbc.control.config import ControlConfig, default_config_path, load_control_config
 from nmbc.control.controller import (
@@ -32,14 +32,24 @@ from nmbc.control.controller import (
 from nmbc.control.passivity import PassivityReport, check_passivity, design_controller
 from nmbc.control.sea import SeaParams, SeaPlant, SeaState, discretize
 
+
+def __getattr__(name: str) -> object:
+    # Deprecated names (renamed by issue 18: they collided with nmbc.runtime's).
+    if name == "Fault":
+        from nmbc.control import assistance
+
+        return assistance.__getattr__("Fault")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
     "Assistance",
+    "AssistanceFault",
     "AssistanceParams",
     "AssistanceState",
     "BilateralAssistance",
     "ControlConfig",
     "ControllerDesign",
-    "Fault",
     "PassivityReport",
     "SeaParams",
     "SeaPlant",

@@ -119,6 +119,19 @@ def _assistance_run(params, state, torques, ages, out):
         out[i] = _assistance_step(params, state, torques[i], ages[i])
 
 
+@jit
+def _assistance_sides(params, states, torques, age, out):
+    """:func:`_assistance_step` for every side at once: rows of ``params`` and ``states``,
+    ``out[i]`` for ``torques[i]``, all estimated ``age`` s ago. Returns the number of sides
+    with a latched fault after the step (the runtime's per-tick call for both ankles)."""
+    n_faulted = 0
+    for i in range(torques.shape[0]):
+        out[i] = _assistance_step(params[i], states[i], torques[i], age)
+        if states[i, AS_FAULT] != FAULT_NONE:
+            n_faulted += 1
+    return n_faulted
+
+
 # ---- controller ------------------------------------------------------------------------------
 @jit
 def _biquad(params, p0, state, s0, x):

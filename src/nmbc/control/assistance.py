@@ -31,17 +31,20 @@ from nmbc.errors import ConfigError, SafetyTrip
 __all__ = [
     "ACTUATOR_PEAK_TORQUE",
     "Assistance",
+    "AssistanceFault",
     "AssistanceParams",
     "AssistanceState",
     "BilateralAssistance",
-    "Fault",
 ]
 
 log = logging.getLogger(__name__)
 
 
-class Fault(IntEnum):
-    """Why a command was latched to zero."""
+class AssistanceFault(IntEnum):
+    """Why the assistance latched its command to zero (the kernel's fault codes).
+
+    Not to be confused with :class:`nmbc.runtime.Fault`, the runtime's record of a fault.
+    """
 
     NONE = kern.FAULT_NONE
     NONFINITE_INPUT = kern.FAULT_NONFINITE_INPUT
@@ -138,7 +141,7 @@ class AssistanceState:
     """Committed state of one side: the last command (N·m) and the latched fault."""
 
     command: float = 0.0
-    fault: Fault = Fault.NONE
+    fault: AssistanceFault = AssistanceFault.NONE
 
 
 class Assistance:
@@ -209,13 +212,13 @@ class Assistance:
 
     def require_ok(self) -> None:
         """Raise :class:`SafetyTrip` if a fault is latched."""
-        if self.fault != Fault.NONE:
+        if self.fault != AssistanceFault.NONE:
             raise SafetyTrip(f"{self.coordinate}: assistance fault {self.fault.name}")
 
     @property
-    def fault(self) -> Fault:
-        """The latched fault (``Fault.NONE`` when running)."""
-        return Fault(int(self._s[kern.AS_FAULT]))
+    def fault(self) -> AssistanceFault:
+        """The latched fault (``AssistanceFault.NONE`` when running)."""
+        return AssistanceFault(int(self._s[kern.AS_FAULT]))
 
     @property
     def command(self) -> float:
@@ -271,6 +274,16 @@ class BilateralAssistance:
             side.reset()
 
     @property
-    def faults(self) -> dict[str, Fault]:
+    def faults(self) -> dict[str, AssistanceFault]:
         """Latched fault per side."""
         return {c: s.fault for c, s in self.sides.items()}
+
+
+def __getattr__(name: str) -> object:
+    # ``Fault`` was this enum's name until issue 18 (it collided with ``nmbc.runtime.Fault``).
+    if name == "Fault":
+        import warnings
+
+        warnings.warn("nmbc.control.Fault is now AssistanceFault", DeprecationWarning, stacklevel=2)
+        return AssistanceFault
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

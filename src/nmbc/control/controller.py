@@ -269,7 +269,7 @@ class TorqueController:
 
     @property
     def fault(self) -> int:
-        """0 when running, else the fault code (see ``Fault``)."""
+        """0 when running, else the fault code (see ``AssistanceFault``)."""
         return int(self._s[kern.CS_FAULT])
 
     @property

@@ -23,9 +23,11 @@ only this file: after a change to a model, muscle or geometry kernel in a develo
 delete ``nmbc/runtime/__pycache__/_command.*.nbi``.
 
 The arithmetic is the Python path's: :func:`command_tick` = ``Assistance.step`` per side +
-``CommandGuard.step``; :func:`load_position` = ``SimulatedActuator._load_position`` (tests check
-both against the Python objects). Shared-state protocol: the Python side writes the estimate
-between two increments of ``I_SEQ`` (odd while writing; the kernel re-reads until it sees the
+``CommandGuard.step``; the simulated actuator's tick is the Python path's own kernel
+(``nmbc.runtime._kernels._actuator_tick``); the deadline grid is :func:`schedule_advance`
+= ``TickSchedule.done`` (tests check each against the Python path).
+Shared-state protocol: the Python side writes the estimate between two increments of
+``I_SEQ`` (odd while writing; the kernel re-reads until it sees the
 same even value before and after: a seqlock). Every access is a plain aligned 8-byte load or
 store, which both x86-64 and ARM64 make whole; x86-64 (total store order) also keeps them in
 program order, which the seqlock and the ring's head need. On a weakly ordered CPU (ARM64)
@@ -48,6 +50,7 @@ from nmbc._numba import jit
 from nmbc.control import _kernels as ck
 from nmbc.model import _kernels as mk
 from nmbc.muscle._kernels import H_F_TQ, H_NDOF
+from nmbc.runtime._kernels import _actuator_tick
 
 if mk.HAVE_FUSED:
     _model_frame = mk._frame
@@ -62,9 +65,9 @@ __all__ = [
     "command_loop",
     "command_tick",
     "estimate_gate",
-    "load_position",
     "model_views",
     "new_shared",
+    "schedule_advance",
 ]
 
 # ---- shared float64 block -------------------------------------------------------------------
@@ -126,14 +129,6 @@ Q_TORQUE = 8  # 8..: every model DOF, N·m
 GATE_OK = 0
 GATE_NONFINITE = 1
 GATE_JUMP = 2
-
-# ---- actuator interpolation state -----------------------------------------------------------
-AI_HAS_Q0 = 0
-AI_REMAINING = 1
-AI_SINCE_FRAME = 2
-AI_N_INTERVALS = 3
-AI_N = 4
-N_INTERVALS = 8
 
 # ---- ring rows --------------------------------------------------------------------------------
 R_TIME = 0  # publication time, s
@@ -239,6 +234,24 @@ def _sleep_until(nanosleep, ts, t):
     nanosleep(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ts.ctypes.data, 0)
 
 
+# ---- the deadline grid -------------------------------------------------------------------------
+@jit
+def schedule_advance(deadline, period, t_done):
+    """:meth:`nmbc.runtime.schedule.TickSchedule.done` for the compiled loop: the tick due at
+    ``deadline`` ended at ``t_done``. Returns ``(next deadline, missed, skipped)``: the tick
+    missed if it ended after its slot; slots it swallowed are skipped and missed too (tests
+    drive both with one simulated clock)."""
+    missed = 0
+    if t_done > deadline + period:
+        missed = 1
+    deadline += period
+    skipped = 0
+    if t_done > deadline:
+        skipped = int((t_done - deadline) / period) + 1
+        deadline += skipped * period
+    return deadline, missed + skipped, skipped
+
+
 # ---- one tick ---------------------------------------------------------------------------------
 @jit
 def command_tick(
@@ -290,45 +303,6 @@ def command_tick(
             c = x  # exact: reaches the target (and zero) without rounding residue
         cmd[i] = c
     return faulted
-
-
-@jit
-def load_position(angles, q0, rel, target, pos, inc, intervals, ai):
-    """``SimulatedActuator._load_position``: the load angle (rad, relative to the first) this
-    tick, moving linearly to each new frame over the median frame interval. Updates ``pos``."""
-    n = angles.shape[0]
-    if ai[AI_HAS_Q0] == 0:
-        for i in range(n):
-            q0[i] = angles[i]
-        ai[AI_HAS_Q0] = 1
-    new_frame = False
-    for i in range(n):
-        r = angles[i] - q0[i]
-        rel[i] = r
-        if r != target[i]:
-            new_frame = True
-    if new_frame:
-        if ai[AI_SINCE_FRAME] > 0:
-            intervals[ai[AI_N_INTERVALS] % N_INTERVALS] = ai[AI_SINCE_FRAME]
-            ai[AI_N_INTERVALS] += 1
-        m = min(ai[AI_N_INTERVALS], N_INTERVALS)
-        ticks = 1
-        if m > 0:
-            ticks = int(np.rint(np.median(intervals[:m])))
-        ai[AI_REMAINING] = max(ticks, 1)
-        for i in range(n):
-            target[i] = rel[i]
-            inc[i] = (target[i] - pos[i]) / ai[AI_REMAINING]
-        ai[AI_SINCE_FRAME] = 0
-    ai[AI_SINCE_FRAME] += 1
-    if ai[AI_REMAINING] > 1:
-        for i in range(n):
-            pos[i] += inc[i]
-        ai[AI_REMAINING] -= 1
-    else:
-        for i in range(n):
-            pos[i] = target[i]
-        ai[AI_REMAINING] = 0
 
 
 @jit
@@ -535,14 +509,10 @@ def command_loop(
         if cmd_handle != 0 and push(cmd_handle, cmd.ctypes.data, t_pub, 1) != 0:
             i_[I_PUSH_ERRORS] += 1
         if has_act and have_ang:
-            load_position(angles, q0, rel, target, pos, inc, intervals, ai)
-            for k in range(n):
-                v = (pos[k] - p_theta[k]) * fs
-                act_out[k] = ck._closed_loop_tick(
-                    c_p[k], c_s[k], p_pp[k], p_ad[k], p_bd[k], p_cbar[k], p_dbar[k],
-                    p_x[k], p_pending[k], cmd[k], v, p_out[k],
-                )  # fmt: skip
-                p_theta[k] = pos[k]
+            _actuator_tick(
+                c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, p_theta, fs,
+                q0, rel, target, pos, inc, intervals, ai, cmd, angles, act_out,
+            )  # fmt: skip
             if act_handle != 0 and push(act_handle, act_out.ctypes.data, t_pub, 1) != 0:
                 i_[I_PUSH_ERRORS] += 1
         t_done = _now(gettime, ts)
@@ -561,14 +531,9 @@ def command_loop(
         _now(gettime, ts)  # a compiler barrier: the row is stored before the head moves
         i_[I_HEAD] += 1  # the reader takes the rows below the head
         i_[I_TICKS] += 1
-        if t_done > t_next + period:
-            i_[I_MISSED] += 1
-        t_next += period
-        if t_done > t_next:
-            behind = int((t_done - t_next) / period) + 1
-            t_next += behind * period
-            i_[I_SKIPPED] += behind
-            i_[I_MISSED] += behind
+        t_next, missed, skipped = schedule_advance(t_next, period, t_done)
+        i_[I_MISSED] += missed
+        i_[I_SKIPPED] += skipped
         if has_model:  # the frames that came while the kernel was too close to the deadline
             while i_[I_JOB_WRITE] > i_[I_JOB_DONE]:
                 now = _now(gettime, ts)

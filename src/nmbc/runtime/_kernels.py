@@ -1,4 +1,5 @@
-"""Compiled per-sample input checks of the safety monitor (kernel API of ``nmbc.runtime``).
+"""Kernels of the runtime's Python side: the safety monitor's per-sample checks, the simulated
+actuator's tick, and the recordings' checksums (kernel API of ``nmbc.runtime``).
 
 :func:`_check_chunk` runs, for every row of a chunk of an input stream, the checks that
 :class:`nmbc.runtime.safety.SafetyMonitor` needs on every sample: increasing time stamps, gaps
@@ -14,6 +15,7 @@ import math
 import numpy as np
 
 from nmbc._numba import jit
+from nmbc.control import _kernels as ck
 
 # Row flags (bitmask) and per-channel status bits.
 F_TIMESTAMPS = 1
@@ -210,6 +212,70 @@ def warm_up() -> None:
         np.zeros((1, 1), dtype=np.int64),
     )
     _check_excitations(x, t, 2.0, 0.02, np.full(1, np.nan), np.zeros((1, 1), dtype=np.int64))
+
+
+# ---- the simulated actuator (nmbc.runtime.actuator) ------------------------------------------
+# ai[]: whether the first frame was seen, ticks left to the target, ticks since the newest
+# frame, frame intervals seen.
+AI_HAS_Q0 = 0
+AI_REMAINING = 1
+AI_SINCE_FRAME = 2
+AI_N_INTERVALS = 3
+
+
+@jit
+def _load_position(angles, q0, rel, target, pos, inc, intervals, ai):
+    """The load angle (rad, relative to the first frame) this tick, moving linearly to each new
+    frame over the median frame interval (``intervals``, ticks). Updates ``pos``."""
+    n = angles.shape[0]
+    if ai[AI_HAS_Q0] == 0:
+        for i in range(n):
+            q0[i] = angles[i]
+        ai[AI_HAS_Q0] = 1
+    new_frame = False
+    for i in range(n):
+        r = angles[i] - q0[i]
+        rel[i] = r
+        if r != target[i]:
+            new_frame = True
+    if new_frame:
+        if ai[AI_SINCE_FRAME] > 0:
+            intervals[ai[AI_N_INTERVALS] % intervals.shape[0]] = ai[AI_SINCE_FRAME]
+            ai[AI_N_INTERVALS] += 1
+        m = min(ai[AI_N_INTERVALS], intervals.shape[0])
+        ticks = 1
+        if m > 0:
+            ticks = int(np.rint(np.median(intervals[:m])))
+        ai[AI_REMAINING] = max(ticks, 1)
+        for i in range(n):
+            target[i] = rel[i]
+            inc[i] = (target[i] - pos[i]) / ai[AI_REMAINING]
+        ai[AI_SINCE_FRAME] = 0
+    ai[AI_SINCE_FRAME] += 1
+    if ai[AI_REMAINING] > 1:
+        for i in range(n):
+            pos[i] += inc[i]
+        ai[AI_REMAINING] -= 1
+    else:
+        for i in range(n):
+            pos[i] = target[i]
+        ai[AI_REMAINING] = 0
+
+
+@jit
+def _actuator_tick(c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, p_theta,
+                   fs, q0, rel, target, pos, inc, intervals, ai, command, angles, out):  # fmt: skip
+    """One tick of every side's controller and simulated SEA (rows of the ``c_*``/``p_*``
+    arrays, ``nmbc.control._kernels``' layouts), the load moving to ``angles`` (rad) as
+    :func:`_load_position` says; ``out`` receives the measured spring torques (N·m)."""
+    _load_position(angles, q0, rel, target, pos, inc, intervals, ai)
+    for k in range(command.shape[0]):
+        v = (pos[k] - p_theta[k]) * fs
+        out[k] = ck._closed_loop_tick(
+            c_p[k], c_s[k], p_pp[k], p_ad[k], p_bd[k], p_cbar[k], p_dbar[k], p_x[k],
+            p_pending[k], command[k], v, p_out[k],
+        )  # fmt: skip
+        p_theta[k] = pos[k]
 
 
 def _crc_tables() -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 
 __all__ = [
     "Actuator",
-    "Assistance",
+    "AssistanceStage",
     "Clock",
     "EmgStage",
     "SampleSink",
@@ -145,7 +145,7 @@ class TorqueModel(Protocol):
 
 
 @runtime_checkable
-class Assistance(Protocol):
+class AssistanceStage(Protocol):
     """Biological torque → exoskeleton command (``nmbc.control.BilateralAssistance``).
 
     Called once per tick; its own tick period (for the rate limit) must be the loop's period.
@@ -183,7 +183,7 @@ class Actuator(Protocol):
 
     For a simulation, ``nmbc.control``'s PD + DOB controller driving the simulated series elastic
     actuator whose load (the human ankle) moves along the measured joint angles; on hardware, the
-    drive interface. Attributes as :class:`Assistance`.
+    drive interface. Attributes as :class:`AssistanceStage`.
     """
 
     dof_names: tuple[str, ...]
@@ -194,3 +194,18 @@ class Actuator(Protocol):
         ``angles`` are the joint angles (rad) of :attr:`dof_names`.
         """
         ...
+
+
+def __getattr__(name: str) -> object:
+    # ``Assistance`` was AssistanceStage's name until issue 18 (it collided with
+    # ``nmbc.control.Assistance``, one side's assistance).
+    if name == "Assistance":
+        import warnings
+
+        warnings.warn(
+            "nmbc.runtime.protocols.Assistance is now AssistanceStage",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return AssistanceStage
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

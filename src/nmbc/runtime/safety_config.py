@@ -145,6 +145,7 @@ def effective_safety_config(
     file: str | None = None,
     limit_nm: float | None = None,
     rate_limit_nm_s: float | None = None,
+    option_names: tuple[str, str] = ("--limit", "--rate-limit"),
 ) -> tuple[SafetyConfig, dict[str, SafetySource]]:
     """The safety settings a run uses: the most restrictive of the file's and the options'.
 
@@ -160,6 +161,9 @@ def effective_safety_config(
         The file's name (``None``: no file, ``base`` holds the defaults).
     limit_nm, rate_limit_nm_s
         ``--limit`` and ``--rate-limit`` (``None``: not given).
+    option_names
+        What the two are called (in messages and as their source): ``nmbc run``'s options by
+        default.
 
     Returns
     -------
@@ -176,8 +180,8 @@ def effective_safety_config(
     out: dict[str, Any] = base.model_dump()
     sources: dict[str, SafetySource] = {}
     for key, option, value in (
-        ("limit_nm", "--limit", limit_nm),
-        ("rate_limit_nm_s", "--rate-limit", rate_limit_nm_s),
+        ("limit_nm", option_names[0], limit_nm),
+        ("rate_limit_nm_s", option_names[1], rate_limit_nm_s),
     ):
         current = float(getattr(base, key))
         origin = "file" if key in given_in_file else "default"
