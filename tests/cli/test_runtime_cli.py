@@ -167,7 +167,7 @@ def test_replay_stopped_by_sigterm_reports_what_it_sent(walk36):
 def test_full_run_with_doubles(walk36, tmp_path, monkeypatch, capsys):
     """The whole `nmbc run` path, with test doubles in place of the model and assistance."""
     from nmbc.io.trial import load_trial
-    from nmbc.runtime import components
+    from nmbc.runtime import stages
     from nmbc.runtime.replay import TrialReplayer
     from runtime.doubles import FirstOrderModel, RatioAssistance
 
@@ -178,10 +178,10 @@ def test_full_run_with_doubles(walk36, tmp_path, monkeypatch, capsys):
         weights=np.array([[-200.0, 50.0]]),
         stiffness=np.array([[0.0]]),
     )
-    monkeypatch.setattr(components, "load_subject", lambda path: {"path": path})
-    monkeypatch.setattr(components, "build_model", lambda subject: model)
+    monkeypatch.setattr(stages, "load_subject", lambda path: {"path": path})
+    monkeypatch.setattr(stages, "build_model", lambda subject: model)
     monkeypatch.setattr(
-        components,
+        stages,
         "build_assistance",
         lambda dofs, support_ratio, **kw: RatioAssistance(dofs, support_ratio),
     )
@@ -396,7 +396,7 @@ def _run_with_doubles(monkeypatch, capsys, tmp_path, emg, ang, *args: str):
     """``nmbc run`` in this process with the test doubles as model and assistance (the
     assistance has no limit of its own: the guard is what bounds the command); returns the
     exit code, the JSON report (or None) and stderr."""
-    from nmbc.runtime import components
+    from nmbc.runtime import stages
     from runtime.doubles import FirstOrderModel, RatioAssistance
 
     model = FirstOrderModel(
@@ -412,9 +412,9 @@ def _run_with_doubles(monkeypatch, capsys, tmp_path, emg, ang, *args: str):
         seen.update(kw)
         return RatioAssistance(dofs, support_ratio)
 
-    monkeypatch.setattr(components, "load_subject", lambda path: {"path": path})
-    monkeypatch.setattr(components, "build_model", lambda subject: model)
-    monkeypatch.setattr(components, "build_assistance", assistance)
+    monkeypatch.setattr(stages, "load_subject", lambda path: {"path": path})
+    monkeypatch.setattr(stages, "build_model", lambda subject: model)
+    monkeypatch.setattr(stages, "build_assistance", assistance)
     subj = tmp_path / "s.toml"
     subj.write_text("")
     with pytest.raises(SystemExit) as ex:
@@ -551,13 +551,13 @@ def test_sigusr1_before_the_loop_starts_does_not_kill_nmbc_run(tmp_path):
         "import sys\n"
         f"sys.path.insert(0, {str(ROOT / 'tests')!r})\n"
         "import numpy as np\n"
-        "from nmbc.runtime import components\n"
+        "from nmbc.runtime import stages\n"
         "from runtime.doubles import FirstOrderModel, RatioAssistance\n"
         "m = FirstOrderModel(('soleus_r',), ('ankle_angle_r',), ('ankle_angle_r',),\n"
         "                    np.array([[-1.0]]), np.array([[0.0]]))\n"
-        "components.load_subject = lambda path: {}\n"
-        "components.build_model = lambda subject: m\n"
-        "components.build_assistance = lambda dofs, support_ratio, **kw: RatioAssistance(dofs)\n"
+        "stages.load_subject = lambda path: {}\n"
+        "stages.build_model = lambda subject: m\n"
+        "stages.build_assistance = lambda dofs, support_ratio, **kw: RatioAssistance(dofs)\n"
         "import nmbc.runtime.lsl as lsl\n"
         "_open = lsl.open_source\n"
         "def open_source(*a, **kw):\n"

@@ -3,7 +3,7 @@
 Used by the end-to-end tests and by ``benchmarks/bench_runtime.py``. ``run_replay`` takes any
 model with the ``TorqueModel`` protocol: the tests pass a double whose offline twin is
 ``scipy.signal.lfilter``; the real model is wired through
-``nmbc.runtime.components`` (see ``test_e2e.py::test_real_model_matches_offline_estimate``).
+``nmbc.runtime.stages`` (see ``test_e2e.py::test_real_model_matches_offline_estimate``).
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import numpy as np
 
 from nmbc.io.sto import read_table
 from nmbc.runtime import LoopConfig, MonotonicClock, RealtimeLoop, SafetyConfig
-from nmbc.runtime.components import PassThroughStage
 from nmbc.runtime.lsl import open_sink, open_source
 from nmbc.runtime.recording import RecordingWriter, export_recording
 from nmbc.runtime.replay import TrialReplayer
+from nmbc.runtime.stages import PassThroughStage
 
 
 @dataclass

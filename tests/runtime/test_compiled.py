@@ -17,8 +17,10 @@ import pytest
 
 from nmbc.errors import ConfigError
 from nmbc.io.trial import load_trial
-from nmbc.runtime import FaultCause, LoopConfig, RealtimeLoop
+from nmbc.runtime import FaultCause, LoopConfig, RealtimeLoop, stages
 from nmbc.runtime import _command as cmdk
+from nmbc.runtime import _kernels as rk
+from nmbc.runtime.actuator import build_actuator
 from nmbc.runtime.recording import RecordingWriter, read_recording
 from nmbc.runtime.safety import CommandGuard
 
@@ -37,14 +39,11 @@ from .doubles import (
 )
 from .harness import run_replay
 
-components = pytest.importorskip("nmbc.runtime.components")
-pytest.importorskip("nmbc.control")
-
 DOFS = ("ankle_angle_r", "ankle_angle_l")
 
 
 def _assistance(ratio: float = 0.5):
-    return components.build_assistance(
+    return stages.build_assistance(
         DOFS, support_ratio=ratio, limit=40.0, rate_limit=1000.0, period=1e-3
     )
 
@@ -93,23 +92,62 @@ def test_command_tick_equals_the_python_path():
     assert np.all(cmd == 0.0)
 
 
-def test_load_position_equals_the_simulated_actuator():
-    """The compiled ankle interpolation = ``SimulatedActuator._load_position`` (frames every
-    8-12 ticks, in bursts, and an ankle standing still)."""
-    act = components.build_actuator(DOFS, period=1e-3)
+class _LoadPositionReference:
+    """The ankle interpolation of ``SimulatedActuator`` written out in plain Python (the
+    implementation the compiled kernel replaced): the load moves linearly to each new frame's
+    angle over the median of the last eight frame intervals (ticks), relative to the first."""
+
+    def __init__(self, n: int) -> None:
+        self.q0: list[float] | None = None
+        self.target = [0.0] * n
+        self.pos = [0.0] * n
+        self.inc = [0.0] * n
+        self.remaining = 0
+        self.since_frame = 0
+        self.intervals: list[float] = []
+
+    def step(self, angles: np.ndarray) -> list[float]:
+        n = len(self.pos)
+        if self.q0 is None:
+            self.q0 = [float(a) for a in angles]
+        rel = [float(angles[i]) - self.q0[i] for i in range(n)]
+        if rel != self.target:
+            if self.since_frame > 0:
+                self.intervals = [*self.intervals, float(self.since_frame)][-8:]
+            ticks = round(float(np.median(self.intervals))) if self.intervals else 1
+            self.remaining = max(ticks, 1)
+            self.target = rel
+            self.inc = [(self.target[i] - self.pos[i]) / self.remaining for i in range(n)]
+            self.since_frame = 0
+        self.since_frame += 1
+        if self.remaining > 1:
+            self.pos = [self.pos[i] + self.inc[i] for i in range(n)]
+            self.remaining -= 1
+        else:
+            self.pos = list(self.target)
+            self.remaining = 0
+        return self.pos
+
+
+def test_load_position_equals_the_reference_interpolation():
+    """The compiled ankle interpolation (which ``SimulatedActuator.step`` and the compiled
+    command path both call) = the plain-Python interpolation (frames every 8-12 ticks, in
+    bursts, and an ankle standing still)."""
+    act = build_actuator(DOFS, period=1e-3)
     parts = act.compiled_parts()
+    ref = _LoadPositionReference(len(DOFS))
     rng = np.random.default_rng(5)
     angles = np.array([0.1, -0.2])
     pos = parts["pos"]
     for k in range(3000):
         if k % int(rng.integers(8, 13)) == 0 and not 1500 <= k < 1700:
             angles = angles + rng.normal(0.0, 0.01, 2)
-        want = list(act._load_position(angles.copy()))
-        cmdk.load_position(
+        want = ref.step(angles.copy())
+        rk._load_position(
             angles.copy(), parts["q0"], parts["rel"], parts["target"], pos, parts["inc"],
             parts["intervals"], parts["ai"],
         )  # fmt: skip
-        np.testing.assert_array_equal(pos, want, err_msg=f"tick {k}")
+        np.testing.assert_allclose(pos, want, rtol=0, atol=1e-15, err_msg=f"tick {k}")
 
 
 def _loop(**kw):
@@ -136,7 +174,7 @@ def test_compiled_path_names_what_it_cannot_run():
     with pytest.raises(ConfigError, match="RatioAssistance"):
         _loop(clock=MonotonicClock())
     dofs = tuple(DOF_NAMES)
-    assistance = components.build_assistance(
+    assistance = stages.build_assistance(
         dofs, support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
     )
     with pytest.raises(ConfigError, match=r"LSL outlet.*ListSink"):
@@ -186,7 +224,7 @@ def test_compiled_run_over_lsl_follows_the_estimate_and_latches_a_nan(walk36, tm
     from nmbc.runtime import SafetyConfig
 
     trial = load_trial(walk36).window(0, 3.0)
-    assistance = components.build_assistance(
+    assistance = stages.build_assistance(
         ("ankle_angle_r",), support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
     )
     run = run_replay(
@@ -247,7 +285,7 @@ def test_compiled_reset_after_an_assistance_fault_holds(tmp_path):
     keep = ~((t >= 0.6) & (t < 0.9))  # the angle stream's pause
     emg = ScriptedSource("emg", EMG_NAMES, 100.0, t.copy(), e, clock)
     ang = ScriptedSource("ang", ANGLE_NAMES, 100.0, t[keep].copy(), a[keep], clock)
-    assistance = components.build_assistance(
+    assistance = stages.build_assistance(
         DOF_NAMES, support_ratio=0.5, limit=40.0, rate_limit=1000.0, period=1e-3,
         max_input_age=0.15,
     )  # fmt: skip

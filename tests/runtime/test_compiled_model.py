@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from nmbc.runtime import _command as cmdk
-from nmbc.runtime import components
+from nmbc.runtime import stages
 from nmbc.runtime.safety import SafetyConfig, SafetyMonitor
 from nmbc.virtual.person import generic_subject
 
@@ -101,8 +101,8 @@ class _Kernel:
 
 def test_model_job_equals_the_python_stepper_frame_for_frame(subject) -> None:
     """Torques, the published estimate, the model's time and the bookkeeping of each job."""
-    python = components.build_model(subject)
-    compiled = components.build_model(subject)
+    python = stages.build_model(subject)
+    compiled = stages.build_model(subject)
     commanded = ("ankle_angle_l", "ankle_angle_r")  # not the model's order on purpose
     k = _Kernel(compiled, commanded)
     exc, ang = _frames(python, 60)
@@ -136,7 +136,7 @@ def test_model_job_equals_the_python_stepper_frame_for_frame(subject) -> None:
 
 
 def test_a_non_finite_estimate_is_not_used_and_zeroes_the_command(subject) -> None:
-    model = components.build_model(subject)
+    model = stages.build_model(subject)
     k = _Kernel(model, ("ankle_angle_r",))
     exc, ang = _frames(model, 3)
     k.queue(exc[0], ang[0], 0.01, 1.0, 1.0)
@@ -156,7 +156,7 @@ def test_a_non_finite_estimate_is_not_used_and_zeroes_the_command(subject) -> No
 
 
 def test_a_jump_between_estimates_is_refused(subject) -> None:
-    model = components.build_model(subject)
+    model = stages.build_model(subject)
     k = _Kernel(model, ("ankle_angle_r",), jump=1e-6)  # any change is a jump
     exc, ang = _frames(model, 3)
     k.queue(exc[0], ang[0], 0.01, 1.0, 1.0)
@@ -207,10 +207,10 @@ def _compiled_run(walk36, walk36_subject, tmp_path, seconds: float, safety: Safe
 
     from .harness import run_replay
 
-    subject = components.load_subject(str(walk36_subject))
-    model = components.build_model(subject)
+    subject = stages.load_subject(str(walk36_subject))
+    model = stages.build_model(subject)
     trial = load_trial(walk36).window(0, seconds)
-    assistance = components.build_assistance(
+    assistance = stages.build_assistance(
         ("ankle_angle_r",), support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
     )
     run = run_replay(
@@ -238,7 +238,7 @@ def test_real_model_in_the_command_thread_equals_offline(walk36, walk36_subject,
     assert rep.faults == (), [f.detail for f in rep.faults]
     assert rep.model_updates == trial.n_frames and rep.extra["model_frames_dropped"] == 0
     assert rep.model.count == trial.n_frames  # compute timed in the kernel, per frame
-    t_off, dofs, off = components.offline_estimate(subject, trial)
+    t_off, dofs, off = stages.offline_estimate(subject, trial)
     cmp = align_and_compare(
         run.online_time,
         run.online,

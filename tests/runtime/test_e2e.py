@@ -2,7 +2,7 @@
 
 With the model double, the offline twin is ``scipy.signal.lfilter`` on the trial's own arrays:
 the online torque must equal it frame for frame (same frames, same dt). With the real model
-(wired in ``nmbc.runtime.components``) the target is 1 N·m RMS after alignment against
+(wired in ``nmbc.runtime.stages``) the target is 1 N·m RMS after alignment against
 ``nmbc estimate`` on the same frames, over 20 s of walk36 replayed in real time, with a subject
 built from the shared CEINMS-RT files (``NMBC_E2E_SUBJECT`` to use another subject file).
 """
@@ -91,12 +91,12 @@ def test_real_model_matches_offline_estimate(walk36, walk36_subject, tmp_path, c
     """
     from nmbc.cli.app import main
     from nmbc.io.sto import read_table
-    from nmbc.runtime import components
+    from nmbc.runtime import stages
 
     subject_path = os.environ.get("NMBC_E2E_SUBJECT") or str(walk36_subject)
     seconds = float(os.environ.get("NMBC_E2E_REAL_SECONDS", "20"))
-    subject = components.load_subject(subject_path)
-    model = components.build_model(subject)
+    subject = stages.load_subject(subject_path)
+    model = stages.build_model(subject)
     trial = load_trial(walk36).window(0, seconds)
     dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle"))
     # This test is about the computation (online = offline). The replay runs as a thread of

@@ -37,7 +37,10 @@ RATE = 1000.0  # N·m/s
 RAMP = LIMIT / RATE  # longest time from any command to zero
 
 
-def build(emg=None, ang=None, model=None, safety=None, recorder=None, duration=3.0, emg_rate=100.0):
+def build(
+    emg=None, ang=None, model=None, safety=None, recorder=None, duration=3.0, emg_rate=100.0,
+    config=None,
+):  # fmt: skip
     clock = FakeClock(T0)
     t, e, a = synthetic_gait(T0, duration)
     et, ev = emg if emg is not None else (t, e)
@@ -54,7 +57,7 @@ def build(emg=None, ang=None, model=None, safety=None, recorder=None, duration=3
         model=model or default_model(),
         assistance=assistance,
         clock=clock,
-        config=LoopConfig(rate_hz=1000.0),
+        config=config or LoopConfig(rate_hz=1000.0),
         safety=safety or SafetyConfig(limit_nm=LIMIT, rate_limit_nm_s=RATE),
         biological_sink=bio,
         command_sink=cmd,
@@ -380,8 +383,7 @@ def test_overrun_counted_as_missed_deadlines():
 
 
 def test_fixed_model_rate():
-    loop, _clock, _cmd, _bio, _ = build()
-    loop.config = LoopConfig(rate_hz=1000.0, model_rate_hz=200.0)
+    loop, _clock, _cmd, _bio, _ = build(config=LoopConfig(rate_hz=1000.0, model_rate_hz=200.0))
     report = loop.run(duration=1.0)
     assert report.model_rate_hz == pytest.approx(200.0, rel=0.03)
     assert report.model_mode == "fixed 200 Hz"

@@ -151,8 +151,7 @@ def test_ages_passed_to_assistance():
 def test_sample_stamped_during_the_tick_is_not_a_negative_age():
     """A sample stamped after the tick read its clock (it was pushed during the pulls) is not
     from the future: the assistance (the real one, which latches on a negative age) gets 0."""
-    pytest.importorskip("nmbc.control")
-    from nmbc.runtime import components
+    from nmbc.runtime import stages
 
     clock = FakeClock(T0)
     t, e, a = synthetic_gait(T0, 1.0)
@@ -160,7 +159,7 @@ def test_sample_stamped_during_the_tick_is_not_a_negative_age():
     t = t + 0.0003
     emg = ScriptedSource("emg_in", EMG_NAMES, 100.0, t, e, clock, delay=-0.0005)
     ang = ScriptedSource("angles_in", ANGLE_NAMES, 100.0, t, a, clock, delay=-0.0005)
-    assistance = components.build_assistance(
+    assistance = stages.build_assistance(
         DOF_NAMES, support_ratio=0.3, limit=LIMIT, rate_limit=RATE, period=1e-3
     )
     loop = RealtimeLoop(
@@ -275,7 +274,7 @@ def test_frames_queued_by_ticks_before_run_are_dropped_with_their_estimate():
         clock.t = T0 + k * 1e-3
         loop.tick(clock.t)
     assert loop.model_updates > 0  # an estimate exists before the run
-    assert loop._ang_write > loop._ang_read  # and frames wait for their EMG
+    assert loop.frames.waiting > 0  # and frames wait for their EMG
     n_before = len(assistance.ages)
     clock.t = T0 + 0.26
     report = loop.run(duration=0.5)
@@ -311,10 +310,10 @@ def test_an_irregular_angle_stream_steps_the_model_by_its_time_stamps():
 
 def test_the_emg_driven_model_refuses_a_zero_step():
     """Why the first frame of an irregular stream is not stepped."""
-    components = pytest.importorskip("nmbc.runtime.components")
+    from nmbc.runtime import stages
     from nmbc.virtual.person import generic_subject
 
-    model = components.build_model(generic_subject())
+    model = stages.build_model(generic_subject())
     exc = np.full(len(model.channel_names), 0.2)
     q = np.zeros(len(model.coordinate_names))
     assert np.all(np.isnan(model.step(exc, q, 0.0)))

@@ -87,9 +87,9 @@ def test_sigterm_last_command_a_subscriber_receives_is_zero(path):
     sub = lsl_peers.start("subscribe", name, "--timeout", "60")
     try:
         if path == "compiled":
-            from nmbc.runtime import components
+            from nmbc.runtime import stages
 
-            assistance = components.build_assistance(
+            assistance = stages.build_assistance(
                 DOF_NAMES, support_ratio=0.6, limit=40.0, rate_limit=1000.0, period=1e-3,
                 max_input_age=0.5,
             )  # fmt: skip

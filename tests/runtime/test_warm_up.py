@@ -66,7 +66,7 @@ def _run(warm_up_s: float, nan_at: int | None = 120, extra=None):
     model = TryStepModel(default_model())
     loop, _clock, cmd, bio, _assistance = build(ang=(t, a), model=model)
     loop.config = LoopConfig(warm_up_s=warm_up_s)
-    loop._warmers = loop._collect_warmers()[0] + list(extra or [])
+    loop.warm.commands.extend(extra or [])
     report = loop.run(duration=1.5)
     return report, cmd, bio, model, loop
 
@@ -94,7 +94,7 @@ def test_warm_up_changes_no_output_and_runs_before_each_tick():
 
 def test_failing_warm_up_is_dropped_and_logged(caplog):
     bad = Spy(fail=True)
-    with caplog.at_level(logging.ERROR, logger="nmbc.runtime.loop"):
+    with caplog.at_level(logging.ERROR, logger="nmbc.runtime.warmup"):
         rep, cmd, _bio, _model, _loop = _run(300e-6, nan_at=None, extra=[bad.warm_up])
     assert bad.calls == 1
     assert rep.faults == () and not rep.tripped_at_end
@@ -152,11 +152,10 @@ def test_safety_warm_up_changes_no_check():
 
 
 def test_real_assistance_warm_up_changes_nothing():
-    pytest.importorskip("nmbc.control")
-    from nmbc.runtime import components
+    from nmbc.runtime import stages
 
     def make():
-        return components.build_assistance(
+        return stages.build_assistance(
             BOTH, support_ratio=0.5, limit=LIMIT, rate_limit=RATE, period=1e-3
         )
 

@@ -469,7 +469,7 @@ class RealtimeLoop:
         # 5. Reset requests, then the command.
         if self._reset_requested:
             self._reset_requested = False
-            if self._do_reset(now):
+            if self.do_reset(now):
                 self.assistance.reset()
                 self._assist_tripped = False
         if self._stop_requested is None:

@@ -197,7 +197,7 @@ class ControlAssistance:
             if n > self._n_faulted:
                 log.warning("assistance fault, command latched to 0: %s", self.fault_reason)
             self._n_faulted = n
-        return self._out  # the loop does not keep it (the protocol's callers copy to keep)
+        return self._out.copy()  # a caller may keep it
 
     def trip(self, cause: str) -> None:
         """Latch an external fault on every side."""

@@ -1,8 +1,7 @@
-"""The wiring of the real stages into the loop's protocols (nmbc.runtime.components)."""
+"""The real stages behind the loop's protocols (nmbc.runtime.stages, nmbc.runtime.actuator)."""
 
 from __future__ import annotations
 
-import importlib.util
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,25 +9,18 @@ import pytest
 from scipy import signal
 
 from nmbc.errors import ConfigError
-from nmbc.runtime import components
-from nmbc.runtime.protocols import Actuator, Assistance, EmgStage
-
-
-def test_model_missing_is_a_clear_error(tmp_path):
-    if importlib.util.find_spec("nmbc.model") is not None:
-        pytest.skip("the model is installed")
-    with pytest.raises(components.ComponentMissingError, match=r"nmbc\.model.*issue #4"):
-        components.load_subject(tmp_path / "s.toml")
-    assert components.ComponentMissingError.exit_code == 4
+from nmbc.runtime import stages
+from nmbc.runtime.actuator import build_actuator
+from nmbc.runtime.protocols import Actuator, AssistanceStage, EmgStage
 
 
 def test_envelopes_pass_through():
-    stage = components.build_emg_stage(None, ("soleus_r",), 100.0, "envelope")
+    stage = stages.build_emg_stage(None, ("soleus_r",), 100.0, "envelope")
     assert isinstance(stage, EmgStage)
     x = np.array([[0.1], [0.2]])
     np.testing.assert_array_equal(stage.process(x), x)
     with pytest.raises(ConfigError, match="raw' or 'envelope"):
-        components.build_emg_stage(None, ("soleus_r",), 100.0, "filtered")
+        stages.build_emg_stage(None, ("soleus_r",), 100.0, "filtered")
 
 
 def test_raw_emg_stage_matches_scipy_and_does_not_normalise():
@@ -45,7 +37,7 @@ def test_raw_emg_stage_matches_scipy_and_does_not_normalise():
         data=SimpleNamespace(emg=SimpleNamespace(processing=processing, mvc={"a": 1e-3}))
     )
     rate = 2000.0
-    stage = components.build_emg_stage(subject, ("a", "b"), rate, "raw")
+    stage = stages.build_emg_stage(subject, ("a", "b"), rate, "raw")
     rng = np.random.default_rng(3)
     x = rng.normal(0, 1e-4, (4000, 2)) * (1 + np.sin(np.arange(4000) / 300.0))[:, None]
     out = np.concatenate([stage.process(x[i : i + 7]) for i in range(0, 4000, 7)])
@@ -57,33 +49,32 @@ def test_raw_emg_stage_matches_scipy_and_does_not_normalise():
 
 def test_raw_emg_needs_a_rate_and_raw_settings():
     with pytest.raises(ConfigError, match="nominal sampling rate"):
-        components.build_emg_stage(None, ("a",), 0.0, "raw")
+        stages.build_emg_stage(None, ("a",), 0.0, "raw")
     subject = SimpleNamespace(
         data=SimpleNamespace(emg=SimpleNamespace(processing={"input": "envelope"}))
     )
     with pytest.raises(ConfigError, match="--emg-input envelope"):
-        components.build_emg_stage(subject, ("a",), 1000.0, "raw")
+        stages.build_emg_stage(subject, ("a",), 1000.0, "raw")
 
 
 def test_raw_emg_below_500_hz_is_refused():
     """Issue 15 #9: a 100 Hz stream of envelopes was band-passed as raw EMG."""
     for rate in (100.0, 499.0):
         with pytest.raises(ConfigError, match=r"needs at least 500 Hz.*--emg-input envelope"):
-            components.build_emg_stage(None, ("a",), rate, "raw")
-    stage = components.build_emg_stage(None, ("a",), 100.0, "envelope")
+            stages.build_emg_stage(None, ("a",), rate, "raw")
+    stage = stages.build_emg_stage(None, ("a",), 100.0, "envelope")
     np.testing.assert_array_equal(stage.process(np.array([[0.25]])), [[0.25]])
 
 
 def test_assistance_adapter():
-    pytest.importorskip("nmbc.control")
-    a = components.build_assistance(
+    a = stages.build_assistance(
         ("ankle_angle_r", "ankle_angle_l"),
         support_ratio=0.5,
         limit=40.0,
         rate_limit=1e6,
         period=0.001,
     )
-    assert isinstance(a, Assistance)
+    assert isinstance(a, AssistanceStage)
     out = a.step(np.array([-100.0, -20.0]), 0.005)
     np.testing.assert_allclose(out, [-40.0, -10.0])  # ratio, then the ±40 N·m limit
     assert not a.faulted
@@ -96,9 +87,8 @@ def test_assistance_adapter():
 
 
 def test_simulated_actuator_tracks_a_command():
-    pytest.importorskip("nmbc.control")
     pytest.importorskip("control", reason="the controller design needs python-control")
-    act = components.build_actuator(("ankle_angle_r",), period=0.001)
+    act = build_actuator(("ankle_angle_r",), period=0.001)
     assert isinstance(act, Actuator)
     q = np.array([0.1])
     out = [act.step(np.array([-20.0]), q, 0.001)[0] for _ in range(400)]
@@ -106,7 +96,7 @@ def test_simulated_actuator_tracks_a_command():
     assert abs(out[-1] + 20.0) < 1.0
     assert abs(out[0]) < 5.0  # it starts from rest at the first angle, not with a jump
     with pytest.raises(ConfigError, match="sample_rate"):
-        components.build_actuator(("ankle_angle_r",), period=0.002)
+        build_actuator(("ankle_angle_r",), period=0.002)
 
 
 def test_simulated_actuator_equals_control_simulate_with_a_moving_ankle():
@@ -128,12 +118,12 @@ def test_simulated_actuator_equals_control_simulate_with_a_moving_ankle():
     path = np.interp(np.arange(n), 10 * np.arange(frames.size) + 9, frames)
     q = np.concatenate([[frames[0]], path[:-1]])  # simulate moves q[k] → q[k+1] in tick k
     ref = simulate(design, SeaParams.from_config(cfg), r, q).measured_torque
-    act = components.build_actuator(("ankle_angle_r",), period=1e-3)
+    act = build_actuator(("ankle_angle_r",), period=1e-3)
     ours = [act.step(r[k : k + 1], held[k : k + 1], 1e-3)[0] for k in range(n - 1)]
     np.testing.assert_allclose(ours, ref[1:], atol=1e-9)
     assert np.max(np.abs(ref)) > 15.0
     # The loop's warm-up before each tick steps a twin only: the same torques.
-    warmed = components.build_actuator(("ankle_angle_r",), period=1e-3)
+    warmed = build_actuator(("ankle_angle_r",), period=1e-3)
     with_warm_up = []
     for k in range(n - 1):
         warmed.warm_up()
@@ -148,8 +138,8 @@ def test_real_model_stepper_warm_up_leaves_state_and_matches_estimate(walk36, wa
     from nmbc.io.trial import load_trial
     from nmbc.runtime.protocols import TorqueModel
 
-    subject = components.load_subject(walk36_subject)
-    model = components.build_model(subject)
+    subject = stages.load_subject(walk36_subject)
+    model = stages.build_model(subject)
     assert isinstance(model, TorqueModel)
     assert model.time == 0.0
     trial = load_trial(walk36).window(0, 2.0)
@@ -157,14 +147,14 @@ def test_real_model_stepper_warm_up_leaves_state_and_matches_estimate(walk36, wa
     ang = trial.angles.select(model.coordinate_names)
     dt = 1.0 / trial.rate
     online = np.array([model.step(exc[i], ang[i], dt) for i in range(trial.n_frames)])
-    t, names, offline = components.offline_estimate(subject, trial)
+    t, names, offline = stages.offline_estimate(subject, trial)
     np.testing.assert_array_equal(t, trial.time)
     cols = [names.index(d) for d in model.dof_names]
     np.testing.assert_allclose(online, offline[:, cols], atol=1e-9)
     assert np.ptp(online[:, model.dof_names.index("ankle_angle_r")]) > 20.0
     # The loop's warm-up: try_step on the previous frame's inputs before every tick (nine
     # per frame at 1 kHz) commits nothing: the same estimate.
-    warmed = components.build_model(subject)
+    warmed = stages.build_model(subject)
     with_warm_up = []
     for i in range(trial.n_frames):
         for _ in range(9):
@@ -176,7 +166,7 @@ def test_real_model_stepper_warm_up_leaves_state_and_matches_estimate(walk36, wa
 def test_real_model_nonfinite_input_gives_nonfinite_torque(walk36_subject):
     """The loop trips ``estimate_nonfinite`` on a NaN torque: the model must not hide a NaN
     input behind a finite number (the loop's own checks stop NaN samples first anyway)."""
-    model = components.build_model(components.load_subject(walk36_subject))
+    model = stages.build_model(stages.load_subject(walk36_subject))
     exc = np.full(len(model.channel_names), 0.1)
     ang = np.zeros(len(model.coordinate_names))
     exc[0] = np.nan
@@ -188,7 +178,6 @@ def test_build_model_refuses_a_tendon_longer_than_its_unit():
     """Issue 15 #5 for the live model: there is no trial, the neutral pose is checked."""
     from importlib import resources
 
-    pytest.importorskip("nmbc.model.emgdriven")
     from nmbc.errors import DataError
     from nmbc.model.subject import Subject
 
@@ -206,5 +195,5 @@ def test_build_model_refuses_a_tendon_longer_than_its_unit():
         )  # fmt: skip
 
     with pytest.raises(DataError, match=r"tendon_slack_length of soleus_r \(0.8 m\)"):
-        components.build_model(subject(0.8))  # the unit is about 0.3 m long
-    assert components.build_model(subject(0.25)).dof_names == ("ankle_angle_r",)
+        stages.build_model(subject(0.8))  # the unit is about 0.3 m long
+    assert stages.build_model(subject(0.25)).dof_names == ("ankle_angle_r",)
