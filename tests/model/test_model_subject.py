@@ -65,7 +65,7 @@ def test_round_trip_through_toml(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "pattern"),
     [
-        ({"schema_version": 2}, r"schema_version.*(got 2)"),
+        ({"schema_version": 3}, r"schema_version.*(got 3)"),
         ({"colour": "red"}, r"colour: Extra inputs are not permitted"),
         ({"dofs": {"ankle_angle_r": ["soleus_r", "gastroc"]}}, r"dofs.ankle_angle_r.*gastroc"),
         ({"channels": {"soleus": ["soleus_r"]}}, r"no channel drives tib_ant_r"),

@@ -469,6 +469,37 @@ class Calibrator:
         return result
 
 
+    def fit_ensemble(
+        self,
+        subject: Subject | str | PathLike[str],
+        trials: Sequence[Trial | str | PathLike[str]],
+        n: int,
+        client: Any = None,
+        **kwargs: Any,
+    ) -> Any:
+        """Calibrate an ensemble of ``n`` parameter sets on Dask (seeds ``random_state + i``,
+        half of the gait cycles each; :mod:`nmbc.calibration.ensemble`).
+
+        ``client`` is a :class:`distributed.Client` (``None``: a local cluster, or
+        ``scheduler=``/``workers=``/``connect_timeout=`` in ``kwargs``). Returns an
+        :class:`~nmbc.calibration.ensemble.EnsembleResult` (``.subject`` holds every member) and
+        keeps it as :attr:`ensemble_`.
+        """
+        from nmbc.calibration.ensemble import fit_ensemble
+
+        res = fit_ensemble(self, subject, trials, n, client, **kwargs)
+        self._ensemble = res
+        return res
+
+    @property
+    def ensemble_(self) -> Any:
+        """The last :meth:`fit_ensemble` result."""
+        res = getattr(self, "_ensemble", None)
+        if res is None:
+            raise NotCalibratedError("Calibrator.fit_ensemble() has not been run")
+        return res
+
+
 def _merge(full: Subject, part: Subject) -> Subject:
     """``full`` with the muscle tables (and model options) of ``part``."""
     raw = full.data.model_dump(exclude_none=True)

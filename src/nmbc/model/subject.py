@@ -31,12 +31,15 @@ __all__ = [
     "SCHEMA_VERSION",
     "CurvePoints",
     "EmgSettings",
+    "EnsembleResidual",
+    "EnsembleTable",
     "ExcitationSource",
     "ModelSettings",
     "MuscleEntry",
     "Subject",
     "SubjectFile",
     "check_geometry",
+    "ensemble_subject",
     "load_subject",
     "save_subject",
 ]
@@ -56,7 +59,19 @@ PARAMETER_FIELDS = (
     "tendon_strain_at_fmax",
 )
 
-SCHEMA_VERSION = 1
+#: The newest subject file format: 2 adds the ``[ensemble]`` table (several calibrated parameter
+#: sets, ``nmbc calibrate --ensemble``). A file without one is still written as version 1, so
+#: that an older nmbc reads it; every version this module knows loads.
+SCHEMA_VERSION = 2
+
+#: The format of a subject file without an ensemble.
+_PLAIN_VERSION = 1
+
+#: ``[model]`` settings an ensemble's members may differ in (calibrated model-wide settings).
+ENSEMBLE_MODEL_FIELDS = ("max_contraction_velocity",)
+
+#: Largest ensemble a subject file may hold (each member is one calibration).
+MAX_MEMBERS = 1024
 
 #: Parameter fields a file may leave out (``None``), with the value the model then uses.
 _OPTIONAL = {"tendon_strain_at_fmax": TENDON_STRAIN_AT_FMAX}
@@ -213,12 +228,121 @@ class CurveOverrides(BaseModel):
     force_velocity: CurvePoints | None = None
 
 
+class EnsembleResidual(BaseModel):
+    """One DOF's model-error component of the confidence band (``[ensemble.residual.DOF]``).
+
+    The empirical distribution of the torque residual ``τ_ID − τ_member`` on training frames a
+    member did not see (out-of-bag gait cycles), in bins of the ensemble-mean torque
+    (:mod:`nmbc.model.band`).
+
+    Attributes
+    ----------
+    probabilities
+        Levels of the stored quantiles, strictly increasing in (0, 1).
+    edges
+        Inner bin edges of the ensemble-mean torque, N·m, increasing (``len + 1`` bins).
+    quantiles
+        Per bin, the residual's quantiles at ``probabilities``, N·m (non-decreasing).
+    frames
+        Training frames per bin.
+    source
+        What the residuals are (``"out-of-bag"`` or ``"in-sample"``).
+    """
+
+    model_config = _STRICT
+
+    probabilities: list[Annotated[Finite, Field(gt=0, lt=1)]] = Field(min_length=2)
+    edges: list[Finite] = Field(default_factory=list)
+    quantiles: list[list[Finite]] = Field(min_length=1)
+    frames: list[Annotated[int, Field(ge=0)]] = Field(default_factory=list)
+    source: str = "out-of-bag"
+
+    @model_validator(mode="after")
+    def _check(self) -> EnsembleResidual:
+        p = self.probabilities
+        if any(b <= a for a, b in zip(p, p[1:], strict=False)):
+            raise ValueError("probabilities must be strictly increasing")
+        if any(b < a for a, b in zip(self.edges, self.edges[1:], strict=False)):
+            raise ValueError("edges must be increasing")
+        if len(self.quantiles) != len(self.edges) + 1:
+            raise ValueError(
+                f"quantiles: expected one row per bin ({len(self.edges) + 1}), got "
+                f"{len(self.quantiles)}"
+            )
+        for k, row in enumerate(self.quantiles):
+            if len(row) != len(p):
+                raise ValueError(f"quantiles[{k}]: expected {len(p)} values, got {len(row)}")
+            if any(b < a for a, b in zip(row, row[1:], strict=False)):
+                raise ValueError(f"quantiles[{k}] must be non-decreasing")
+        if self.frames and len(self.frames) != len(self.quantiles):
+            raise ValueError(f"frames: expected {len(self.quantiles)} counts")
+        return self
+
+
+class EnsembleTable(BaseModel):
+    """Several calibrated parameter sets of one subject (``[ensemble]``, schema version 2).
+
+    Member 0 is the file's own ``[muscles]`` and ``[model]`` values; the arrays hold one value
+    per member (member 0 first) for every field in which some member differs. Everything else
+    (the model options, EMG, channels, geometry) is shared.
+
+    Attributes
+    ----------
+    members
+        Number of parameter sets.
+    seeds
+        Annealing seed of each member.
+    method
+        How the members differ (free text, e.g. the resampling).
+    muscles
+        Muscle → field → one value per member.
+    model
+        ``[model]`` setting (:data:`ENSEMBLE_MODEL_FIELDS`) → one value per member.
+    residual
+        DOF → the band's model-error component (:class:`EnsembleResidual`).
+    info
+        Free, not interpreted (trials, resampled cycles, settings).
+    """
+
+    model_config = _STRICT
+
+    members: int = Field(ge=1, le=MAX_MEMBERS)
+    seeds: list[int] = Field(default_factory=list)
+    method: str = ""
+    muscles: dict[str, dict[str, list[Finite]]] = Field(default_factory=dict)
+    model: dict[str, list[Finite]] = Field(default_factory=dict)
+    residual: dict[str, EnsembleResidual] = Field(default_factory=dict)
+    info: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _lengths(self) -> EnsembleTable:
+        n = self.members
+        if self.seeds and len(self.seeds) != n:
+            raise ValueError(f"seeds: expected {n} seeds (one per member), got {len(self.seeds)}")
+        for m, fields in self.muscles.items():
+            for f, vals in fields.items():
+                if f not in PARAMETER_FIELDS:
+                    raise ValueError(
+                        f"muscles.{m}.{f}: not a muscle parameter ({', '.join(PARAMETER_FIELDS)})"
+                    )
+                if len(vals) != n:
+                    raise ValueError(f"muscles.{m}.{f}: expected {n} values, got {len(vals)}")
+        for f, vals in self.model.items():
+            if f not in ENSEMBLE_MODEL_FIELDS:
+                raise ValueError(
+                    f"model.{f}: members may differ only in {', '.join(ENSEMBLE_MODEL_FIELDS)}"
+                )
+            if len(vals) != n:
+                raise ValueError(f"model.{f}: expected {n} values, got {len(vals)}")
+        return self
+
+
 class SubjectFile(BaseModel):
     """The validated content of a subject file."""
 
     model_config = _STRICT
 
-    schema_version: Literal[1]
+    schema_version: Literal[1, 2]
     name: str = Field(min_length=1)
     description: str = ""
     geometry: str = Field(min_length=1, description="geometry file, relative to this file")
@@ -314,16 +438,91 @@ class Subject:
 
     data: SubjectFile
     path: Path | None = None
+    ensemble: EnsembleTable | None = None
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], path: str | PathLike[str] | None = None) -> Subject:
-        """Validate a mapping (as read from TOML)."""
+        """Validate a mapping (as read from TOML).
+
+        An ``[ensemble]`` table (schema version 2) is validated against the rest of the file
+        and kept as :attr:`ensemble`; it is not part of :attr:`data`, so a subject derived from
+        ``data`` (new parameters, a restricted model) is an ordinary, single subject.
+        """
         source = str(path) if path is not None else "subject"
+        raw = dict(data)
+        ens_raw = raw.pop("ensemble", None)
         try:
-            parsed = SubjectFile.model_validate(dict(data))
+            parsed = SubjectFile.model_validate(raw)
         except ValidationError as exc:
             raise ConfigError(_format_errors(exc, source)) from None
-        return cls(parsed, Path(path) if path is not None else None)
+        ensemble = None
+        if ens_raw is not None:
+            if parsed.schema_version < 2:
+                raise ConfigError(
+                    f"{source}: ensemble: an [ensemble] table needs schema_version = 2 (got "
+                    f"{parsed.schema_version})"
+                )
+            try:
+                ensemble = EnsembleTable.model_validate(ens_raw)
+            except ValidationError as exc:
+                raise ConfigError(
+                    _format_errors(exc, source).replace(f"{source}: ", f"{source}: ensemble.", 1)
+                ) from None
+            _check_ensemble(parsed, ensemble, source)
+        return cls(parsed, Path(path) if path is not None else None, ensemble)
+
+    # -- ensembles (several calibrated parameter sets) -----------------------------------------
+
+    @property
+    def n_members(self) -> int:
+        """Parameter sets in the subject (1 without an ``[ensemble]``)."""
+        return 1 if self.ensemble is None else self.ensemble.members
+
+    def member(self, index: int) -> Subject:
+        """Member ``index`` as an ordinary subject (member 0: the file's own values)."""
+        n = self.n_members
+        if not 0 <= index < n:
+            raise ConfigError(f"subject '{self.name}' has {n} member(s); no member {index}")
+        if self.ensemble is None:
+            return self
+        return Subject(_member_data(self.data, self.ensemble, index), self.path)
+
+    def members(self) -> tuple[Subject, ...]:
+        """Every member as an ordinary subject (a subject without an ensemble is one)."""
+        return tuple(self.member(i) for i in range(self.n_members))
+
+    def stacked_params(self) -> dict[str, np.ndarray]:
+        """Every member's parameters with the members as the leading axis.
+
+        Returns
+        -------
+        dict
+            Each of :data:`PARAMETER_FIELDS` → ``(n_members, n_muscles)`` (SI units, muscle
+            order), and each of :data:`ENSEMBLE_MODEL_FIELDS` → ``(n_members,)``.
+        """
+        base = self.params()
+        out: dict[str, np.ndarray] = {}
+        n = self.n_members
+        for f in PARAMETER_FIELDS:
+            out[f] = np.tile(np.asarray(getattr(base, f), dtype=float), (n, 1))
+        for f in ENSEMBLE_MODEL_FIELDS:
+            out[f] = np.full(n, float(getattr(self.data.model, f)))
+        if self.ensemble is not None:
+            index = {m: i for i, m in enumerate(self.muscle_names)}
+            for m, fields in self.ensemble.muscles.items():
+                for f, vals in fields.items():
+                    out[f][:, index[m]] = vals
+            for f, vals in self.ensemble.model.items():
+                out[f][:] = vals
+        return out
+
+    def with_ensemble(self, ensemble: EnsembleTable | None) -> Subject:
+        """A copy with another ensemble table (validated; ``None``: a single subject)."""
+        raw = self.data.model_dump(exclude_none=True)
+        if ensemble is not None:
+            raw["schema_version"] = SCHEMA_VERSION
+            raw["ensemble"] = ensemble.model_dump()
+        return Subject.from_dict(raw, self.path)
 
     @property
     def name(self) -> str:
@@ -470,6 +669,115 @@ class Subject:
         )
 
 
+def _member_data(data: SubjectFile, ens: EnsembleTable, index: int) -> SubjectFile:
+    """Member ``index``'s file content (validated: its values are in range)."""
+    raw = data.model_dump(exclude_none=True)
+    for m, fields in ens.muscles.items():
+        for f, vals in fields.items():
+            raw["muscles"][m][f] = vals[index]
+    for f, vals in ens.model.items():
+        raw["model"][f] = vals[index]
+    return SubjectFile.model_validate(raw)
+
+
+def _check_ensemble(data: SubjectFile, ens: EnsembleTable, source: str) -> None:
+    """The ensemble names the file's muscles and DOFs, member 0 is the file's own values, and
+    every member's values are in range (errors name ``ensemble.<path>[member]``)."""
+    for m, fields in ens.muscles.items():
+        if m not in data.muscles:
+            raise ConfigError(f"{source}: ensemble.muscles.{m}: not a muscle in [muscles]")
+        for f, vals in fields.items():
+            own = getattr(data.muscles[m], f)
+            own = _OPTIONAL[f] if own is None and f in _OPTIONAL else own
+            if not math.isclose(vals[0], own, rel_tol=1e-12, abs_tol=1e-15):
+                raise ConfigError(
+                    f"{source}: ensemble.muscles.{m}.{f}[0] = {vals[0]!r} differs from "
+                    f"muscles.{m}.{f} = {own!r} (member 0 is the file's own values)"
+                )
+    for f, vals in ens.model.items():
+        own = getattr(data.model, f)
+        if not math.isclose(vals[0], own, rel_tol=1e-12, abs_tol=1e-15):
+            raise ConfigError(
+                f"{source}: ensemble.model.{f}[0] = {vals[0]!r} differs from model.{f} = "
+                f"{own!r} (member 0 is the file's own values)"
+            )
+    for d in ens.residual:
+        if d not in data.dofs:
+            raise ConfigError(f"{source}: ensemble.residual.{d}: not a DOF in [dofs]")
+    for i in range(1, ens.members):
+        try:
+            _member_data(data, ens, i)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            loc = ".".join(str(p) for p in err["loc"])
+            section, _, rest = loc.partition(".")
+            raise ConfigError(
+                f"{source}: ensemble.{section}.{rest}[{i}]: {err['msg']} (got {err['input']!r})"
+            ) from None
+
+
+def ensemble_subject(
+    members: Sequence[Subject],
+    seeds: Sequence[int] = (),
+    method: str = "",
+    residual: Mapping[str, EnsembleResidual | Mapping[str, Any]] | None = None,
+    info: Mapping[str, Any] | None = None,
+) -> Subject:
+    """One subject holding several parameter sets of the same model.
+
+    Parameters
+    ----------
+    members
+        Subjects that differ only in muscle parameters and :data:`ENSEMBLE_MODEL_FIELDS`;
+        the first is member 0 (the file's ``[muscles]``).
+    seeds, method, residual, info
+        Stored in the ``[ensemble]`` table (:class:`EnsembleTable`).
+
+    Raises
+    ------
+    ConfigError
+        No members, or members that differ in anything else (named).
+    """
+    if not members:
+        raise ConfigError("an ensemble needs at least one member")
+    base = members[0].data
+    strip = {"muscles": {m: set(PARAMETER_FIELDS) for m in base.muscles},
+             "model": set(ENSEMBLE_MODEL_FIELDS), "schema_version": True}  # fmt: skip
+    shared = base.model_dump(exclude=strip)
+    for i, mem in enumerate(members[1:], start=1):
+        if mem.data.model_dump(exclude=strip) != shared:
+            raise ConfigError(
+                f"ensemble member {i} ('{mem.name}') differs from member 0 in more than its "
+                "muscle parameters and calibrated model settings"
+            )
+    muscles: dict[str, dict[str, list[float]]] = {}
+    stacks = [m.stacked_params() for m in members]
+    names = members[0].muscle_names
+    for f in PARAMETER_FIELDS:
+        col = np.stack([s[f][0] for s in stacks])  # (n_members, n_muscles)
+        for j, m in enumerate(names):
+            if np.any(col[:, j] != col[0, j]):
+                muscles.setdefault(m, {})[f] = [float(v) for v in col[:, j]]
+    model = {}
+    for f in ENSEMBLE_MODEL_FIELDS:
+        col = np.array([s[f][0] for s in stacks])
+        if np.any(col != col[0]):
+            model[f] = [float(v) for v in col]
+    table = EnsembleTable(
+        members=len(members),
+        seeds=[int(s) for s in seeds],
+        method=method,
+        muscles=muscles,
+        model=model,
+        residual={
+            d: r if isinstance(r, EnsembleResidual) else EnsembleResidual.model_validate(r)
+            for d, r in (residual or {}).items()
+        },
+        info=dict(info or {}),
+    )
+    return members[0].with_ensemble(table)
+
+
 def check_geometry(subject: Subject) -> dict[str, Any]:
     """Open the subject's geometry file and check it holds every muscle and DOF.
 
@@ -600,6 +908,31 @@ def save_subject(
             k: {**v, "__inline__": True} for k, v in raw["curves"].items() if v is not None
         }
     ordered["muscles"] = raw["muscles"]
+    ens = subject.ensemble if isinstance(subject, Subject) else None
+    ordered["schema_version"] = SCHEMA_VERSION if ens is not None else data.schema_version
+    if ens is not None:
+        e = ens.model_dump()
+        comments["ensemble.__table__"] = (
+            f"{ens.members} calibrated parameter sets (nmbc calibrate --ensemble); member 0 is "
+            "[muscles] above.\nArrays: one value per member, for the fields in which members "
+            "differ."
+        )
+        table: dict[str, Any] = {
+            "members": e["members"], "seeds": e["seeds"], "method": e["method"] or None,
+        }  # fmt: skip
+        if e["model"]:
+            table["model"] = e["model"]
+        if e["muscles"]:
+            table["muscles"] = e["muscles"]
+        if e["residual"]:
+            comments["ensemble.__table__"] += (
+                "\n[ensemble.residual.DOF]: the band's model-error component (N.m), quantiles of "
+                "the torque residual per bin of the ensemble-mean torque (docs/model.md)."
+            )
+            table["residual"] = e["residual"]
+        if e["info"]:
+            table["info"] = e["info"]
+        ordered["ensemble"] = table
     text = dumps_toml(ordered, comments, header)
     p.write_text(text, encoding="utf-8")
     return p
@@ -618,7 +951,7 @@ def subject_file(
 ) -> Subject:
     """Build and validate a subject in memory (used by ``subject create`` and the importer)."""
     data: dict[str, Any] = {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": _PLAIN_VERSION,
         "name": name,
         "description": description,
         "geometry": geometry,

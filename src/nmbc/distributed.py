@@ -1,0 +1,414 @@
+"""Many independent calibrations or estimates on Dask (``dask.distributed``, extra
+``distributed``).
+
+Ensembles (:meth:`nmbc.calibration.Calibrator.fit_ensemble`) and batches (:mod:`nmbc.batch`)
+submit one task per member or manifest row to a Dask cluster:
+
+* by default a :class:`distributed.LocalCluster` on this machine: worker *processes* with one
+  thread each (``--workers K``, default one per core), and one numba thread per task where
+  there are fewer cores than workers (``cores // workers`` otherwise), so that K workers use K
+  cores without oversubscription;
+* ``--scheduler tcp://HOST:PORT`` (or the environment variable :data:`ENV_SCHEDULER`) submits
+  to a running cluster instead (a lab's machines, a SLURM allocation through dask-jobqueue;
+  docs/distributed.md). Its workers need nmbc and the files the tasks name.
+
+A worker that dies (killed, out of memory) loses only the task it was running: the scheduler
+runs that task again on another worker, once (the local cluster's scheduler allows one loss per
+task, ``distributed.scheduler.allowed-failures = 1``); :class:`TaskOutcome` says it was
+retried. A task that raises an nmbc error is not retried (the same input fails the same way):
+its outcome carries the message. No home-made pool: every task goes through the Dask client.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import re
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from nmbc.errors import ConfigError, MissingExtraError, NmbcError
+
+__all__ = [
+    "DEFAULT_CONNECT_TIMEOUT_S",
+    "ENV_SCHEDULER",
+    "ClusterInfo",
+    "Task",
+    "TaskOutcome",
+    "dask_client",
+    "raise_failed",
+    "run_tasks",
+]
+
+log = logging.getLogger(__name__)
+
+#: Environment variable naming a running scheduler (``tcp://HOST:PORT``).
+ENV_SCHEDULER = "NMBC_DASK_SCHEDULER"
+
+#: Seconds to reach a scheduler before giving up with an error.
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
+
+#: Losses of a worker a task survives on the local cluster (it then runs elsewhere).
+ALLOWED_FAILURES = 1
+
+_ADDRESS = re.compile(r"^(tcp|tls|ws|wss|ucx)://[^\s/:]+:\d{1,5}/?$")
+
+
+def _require() -> Any:
+    try:
+        import distributed
+    except ImportError as exc:  # pragma: no cover - the extra is installed in CI
+        raise MissingExtraError(
+            "distributed", "distributed", "running calibrations on Dask"
+        ) from exc
+    return distributed
+
+
+@dataclass(frozen=True)
+class ClusterInfo:
+    """What the tasks run on (for reports).
+
+    Attributes
+    ----------
+    kind
+        ``"local"`` (a LocalCluster started here) or ``"remote"`` (an existing scheduler).
+    address
+        The scheduler's address.
+    n_workers
+        Workers when the client connected.
+    numba_threads
+        Numba threads each task uses.
+    """
+
+    kind: str
+    address: str
+    n_workers: int
+    numba_threads: int
+
+    def describe(self) -> str:
+        """One line for reports."""
+        where = "local cluster" if self.kind == "local" else f"scheduler {self.address}"
+        return (
+            f"{where}, {self.n_workers} worker(s), {self.numba_threads} numba thread(s) per task"
+        )
+
+
+def check_address(address: str) -> str:
+    """A scheduler address ``PROTOCOL://HOST:PORT``, or a :class:`ConfigError` saying so."""
+    a = address.strip()
+    if not _ADDRESS.match(a):
+        raise ConfigError(
+            f"--scheduler: '{address}' is not a Dask scheduler address (tcp://HOST:PORT, as "
+            f"printed by dask-scheduler; or set {ENV_SCHEDULER})"
+        )
+    return a
+
+
+@contextlib.contextmanager
+def dask_client(
+    scheduler: str | None = None,
+    workers: int | None = None,
+    connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S,
+    numba_threads: int | None = None,
+) -> Iterator[tuple[Any, ClusterInfo]]:
+    """A Dask client for the duration of a ``with`` block (the local cluster is closed after).
+
+    Parameters
+    ----------
+    scheduler
+        Address of a running scheduler; ``None``: the environment variable
+        :data:`ENV_SCHEDULER`, else a new :class:`distributed.LocalCluster`.
+    workers
+        Worker processes of the local cluster (default: one per core); not with
+        ``scheduler``.
+    connect_timeout
+        Seconds to reach ``scheduler`` (s).
+    numba_threads
+        Numba threads per task (default: cores ÷ workers on the local cluster, 1 on a remote
+        one).
+
+    Raises
+    ------
+    ConfigError
+        A bad address, ``workers`` < 1 or given with a scheduler, or a scheduler that cannot be
+        reached within ``connect_timeout`` (one line naming the address).
+    """
+    distributed = _require()
+    if scheduler is None:
+        scheduler = os.environ.get(ENV_SCHEDULER) or None
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if not (connect_timeout > 0):
+        raise ConfigError(f"--connect-timeout must be > 0 s, got {connect_timeout}")
+    if scheduler is not None:
+        if workers is not None:
+            raise ConfigError(
+                "--workers sets up a local cluster; with --scheduler (or "
+                f"{ENV_SCHEDULER}) the cluster's own workers run the tasks"
+            )
+        address = check_address(scheduler)
+        t0 = time.monotonic()
+        try:
+            client = distributed.Client(address, timeout=connect_timeout, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(
+                f"cannot reach the Dask scheduler at {address} within {connect_timeout:g} s "
+                f"({time.monotonic() - t0:.1f} s): {first}"
+            ) from None
+        try:
+            n = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+            yield client, ClusterInfo("remote", address, n, numba_threads or 1)
+        finally:
+            client.close()
+        return
+    import dask
+
+    cores = os.cpu_count() or 1
+    n_workers = workers or cores
+    threads = numba_threads or max(1, cores // n_workers)
+    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+        cluster = distributed.LocalCluster(
+            n_workers=n_workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+            # Idle OpenMP threads must not spin on a core another worker needs (the tasks
+            # themselves use numba.set_num_threads: NUMBA_NUM_THREADS cannot be changed once
+            # numba's pool runs, and numba re-reads the environment when it compiles).
+            env={"OMP_WAIT_POLICY": "PASSIVE"},
+        )
+    try:
+        client = distributed.Client(cluster, set_as_default=False)
+        try:
+            yield client, ClusterInfo("local", cluster.scheduler_address, n_workers, threads)
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work: ``fn(*args, **kwargs)`` on some worker.
+
+    ``fn`` must be importable on the workers (a module-level function of nmbc) and its
+    arguments picklable; the return value comes back to the client.
+    """
+
+    label: str
+    fn: Callable[..., Any]
+    args: tuple[Any, ...] = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What became of one :class:`Task`.
+
+    Attributes
+    ----------
+    label
+        The task's label.
+    ok
+        It returned a value.
+    value
+        The value (``None`` on error).
+    error
+        One-line message on error (an nmbc error's own message).
+    error_type, exit_code
+        The error's class name and the CLI exit code it maps to (2 bad input, 3 numerical,
+        4 runtime; 1 for an unexpected exception or a task lost twice).
+    retried
+        A worker died while running it; it ran again elsewhere.
+    worker
+        Address of the worker that finished it.
+    seconds
+        Its run time on the worker, s.
+    details
+        The traceback of an unexpected exception.
+    """
+
+    label: str
+    ok: bool
+    value: Any = None
+    error: str | None = None
+    error_type: str | None = None
+    exit_code: int = 0
+    retried: bool = False
+    worker: str | None = None
+    seconds: float = 0.0
+    details: str = ""
+
+
+def _execute(fn: Callable[..., Any], args: tuple, kwargs: dict, numba_threads: int) -> dict:
+    """Run a task on a worker; errors come back as data (an exception object need not
+    unpickle on the client, and an nmbc error must not be retried)."""
+    t0 = time.perf_counter()
+    with contextlib.suppress(Exception):  # numba's pool may be smaller than asked
+        import numba
+
+        numba.set_num_threads(max(1, min(numba_threads, numba.config.NUMBA_NUM_THREADS)))
+    worker = None
+    with contextlib.suppress(Exception):
+        from distributed import get_worker
+
+        worker = get_worker().address
+    # nmbc's warnings on a worker come back with the outcome, to be logged once on the client
+    # (not once per task on the worker's stderr).
+    handler = _Collect()
+    nmbc_log = logging.getLogger("nmbc")
+    nmbc_log.addHandler(handler)
+    old_propagate = nmbc_log.propagate
+    nmbc_log.propagate = False
+    try:
+        value = fn(*args, **kwargs)
+    except NmbcError as exc:
+        return {"ok": False, "error": str(exc), "type": type(exc).__name__,
+                "exit_code": exc.exit_code, "worker": worker,
+                "seconds": time.perf_counter() - t0, "warnings": handler.messages}  # fmt: skip
+    except Exception as exc:
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}", "type": type(exc).__name__,
+                "exit_code": 1, "worker": worker, "seconds": time.perf_counter() - t0,
+                "details": traceback.format_exc(), "warnings": handler.messages}  # fmt: skip
+    finally:
+        nmbc_log.removeHandler(handler)
+        nmbc_log.propagate = old_propagate
+    return {"ok": True, "value": value, "worker": worker, "seconds": time.perf_counter() - t0,
+            "warnings": handler.messages}  # fmt: skip
+
+
+class _Collect(logging.Handler):
+    """Keeps the messages of nmbc's warnings (and worse) during a task."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[tuple[str, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        with contextlib.suppress(Exception):
+            self.messages.append((record.name, record.getMessage()))
+
+
+def _lost_keys(client: Any) -> set[str]:
+    """Keys of tasks that were running on a worker that died (scheduler events)."""
+    out: set[str] = set()
+    with contextlib.suppress(Exception):
+        for _, msg in client.get_events("all"):
+            if isinstance(msg, dict) and msg.get("action") == "remove-worker":
+                if not msg.get("expected", False):
+                    out.update(str(k) for k in msg.get("processing-tasks", ()))
+    return out
+
+
+def run_tasks(
+    client: Any,
+    tasks: Sequence[Task],
+    numba_threads: int = 1,
+    on_done: Callable[[int, TaskOutcome], None] | None = None,
+) -> list[TaskOutcome]:
+    """Submit ``tasks`` to ``client`` and wait for all of them.
+
+    Parameters
+    ----------
+    client
+        A :class:`distributed.Client` (:func:`dask_client`).
+    tasks
+        The work.
+    numba_threads
+        Numba threads each task may use on its worker.
+    on_done
+        Called as each task finishes (in completion order) with its index and outcome: the
+        progress bars follow the futures through it.
+
+    Returns
+    -------
+    list of TaskOutcome
+        In the order of ``tasks``. A task lost with two workers comes back as an error
+        (``KilledWorker``); the others are unaffected.
+    """
+    distributed = _require()
+    tag = uuid.uuid4().hex[:8]
+    futures = []
+    index: dict[str, int] = {}
+    for i, t in enumerate(tasks):
+        key = f"nmbc-{_slug(t.label)}-{tag}-{i}"
+        fut = client.submit(_execute, t.fn, t.args, t.kwargs, numba_threads, key=key, pure=False)
+        futures.append(fut)
+        index[fut.key] = i
+    results: list[TaskOutcome | None] = [None] * len(tasks)
+    pending: dict[int, dict] = {}
+    seen: set[tuple[str, str]] = set()
+    for fut in distributed.as_completed(futures, loop=client.loop):
+        i = index[fut.key]
+        if fut.status == "finished":
+            raw = fut.result()
+            pending[i] = raw
+        else:
+            exc = fut.exception()
+            name = type(exc).__name__
+            text = str(exc).strip().splitlines()[0] if str(exc).strip() else name
+            if name == "KilledWorker":
+                text = (
+                    f"workers died {ALLOWED_FAILURES + 1} times while running it (last: "
+                    f"{text})"
+                )
+            pending[i] = {"ok": False, "error": text, "type": name, "exit_code": 1,
+                          "lost": True}  # fmt: skip
+        fut.release()  # the result lives here now: a worker that dies later loses nothing
+        lost = _lost_keys(client)
+        raw = pending.pop(i)
+        out = TaskOutcome(
+            label=tasks[i].label,
+            ok=bool(raw["ok"]),
+            value=raw.get("value"),
+            error=raw.get("error"),
+            error_type=raw.get("type"),
+            exit_code=int(raw.get("exit_code", 0)),
+            retried=futures[i].key in lost or bool(raw.get("lost")),
+            worker=raw.get("worker"),
+            seconds=float(raw.get("seconds", 0.0)),
+            details=raw.get("details", ""),
+        )
+        results[i] = out
+        for name, text in raw.get("warnings", ()):
+            if (name, text) not in seen:  # the same warning from every member: once
+                seen.add((name, text))
+                logging.getLogger(name).warning("%s", text)
+        if out.retried:
+            log.warning("task %s was running on a worker that died; it ran again", out.label)
+        if on_done is not None:
+            on_done(i, out)
+    return [r for r in results if r is not None]
+
+
+def raise_failed(outcomes: Sequence[TaskOutcome], what: str) -> None:
+    """Raise the first failed outcome as an nmbc error of its kind (a bug as RuntimeError)."""
+    import nmbc.errors as errors
+
+    for o in outcomes:
+        if o.ok:
+            continue
+        cls = getattr(errors, o.error_type or "", None)
+        msg = f"{what} {o.label}: {o.error}"
+        if o.exit_code == 1 and not o.retried:
+            raise RuntimeError(f"{msg}\n{o.details}")
+        if isinstance(cls, type) and issubclass(cls, NmbcError) and cls is not errors.DataError:
+            err = cls.__new__(cls)
+            Exception.__init__(err, msg)
+            raise err
+        if cls is errors.DataError:
+            raise errors.DataError(msg)
+        err = NmbcError(msg)
+        err.exit_code = 4  # the cluster lost the task: a runtime failure
+        raise err
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)[:40] or "task"
