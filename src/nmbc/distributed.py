@@ -93,9 +93,7 @@ class ClusterInfo:
     def describe(self) -> str:
         """One line for reports."""
         where = "local cluster" if self.kind == "local" else f"scheduler {self.address}"
-        return (
-            f"{where}, {self.n_workers} worker(s), {self.numba_threads} numba thread(s) per task"
-        )
+        return f"{where}, {self.n_workers} worker(s), {self.numba_threads} numba thread(s) per task"
 
 
 def check_address(address: str) -> str:
@@ -169,6 +167,26 @@ def dask_client(
         return
     import dask
 
+    quiet = contextlib.ExitStack()
+    if not logging.getLogger("nmbc").isEnabledFor(logging.INFO):  # not --verbose
+        quiet.enter_context(_quiet_dask())
+    with quiet:
+        yield from _local(distributed, dask, workers, numba_threads)
+
+
+@contextlib.contextmanager
+def _quiet_dask() -> Iterator[None]:
+    """Dask's INFO lines (nanny, scheduler start and close) only with ``--verbose``."""
+    logger = logging.getLogger("distributed")
+    old = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+def _local(distributed: Any, dask: Any, workers: int | None, numba_threads: int | None) -> Any:
     cores = os.cpu_count() or 1
     n_workers = workers or cores
     threads = numba_threads or max(1, cores // n_workers)
@@ -301,9 +319,12 @@ def _lost_keys(client: Any) -> set[str]:
     out: set[str] = set()
     with contextlib.suppress(Exception):
         for _, msg in client.get_events("all"):
-            if isinstance(msg, dict) and msg.get("action") == "remove-worker":
-                if not msg.get("expected", False):
-                    out.update(str(k) for k in msg.get("processing-tasks", ()))
+            if (
+                isinstance(msg, dict)
+                and msg.get("action") == "remove-worker"
+                and not msg.get("expected", False)
+            ):
+                out.update(str(k) for k in msg.get("processing-tasks", ()))
     return out
 
 
@@ -355,10 +376,7 @@ def run_tasks(
             name = type(exc).__name__
             text = str(exc).strip().splitlines()[0] if str(exc).strip() else name
             if name == "KilledWorker":
-                text = (
-                    f"workers died {ALLOWED_FAILURES + 1} times while running it (last: "
-                    f"{text})"
-                )
+                text = f"workers died {ALLOWED_FAILURES + 1} times while running it (last: {text})"
             pending[i] = {"ok": False, "error": text, "type": name, "exit_code": 1,
                           "lost": True}  # fmt: skip
         fut.release()  # the result lives here now: a worker that dies later loses nothing

@@ -468,7 +468,6 @@ class Calibrator:
         self._result = result
         return result
 
-
     def fit_ensemble(
         self,
         subject: Subject | str | PathLike[str],

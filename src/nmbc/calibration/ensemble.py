@@ -224,8 +224,16 @@ class EnsembleResult:
             "residual_source": self.residual_source,
             "objectives": [m.objective for m in self.members],
             "member_fits": [
-                [{"trial": f.trial, "dof": f.dof, "r2": f.r2, "rmse_nm": f.rmse_nm,
-                  "counted": f.n_counted} for f in m.fits_after]  # fmt: skip
+                [
+                    {
+                        "trial": f.trial,
+                        "dof": f.dof,
+                        "r2": f.r2,
+                        "rmse_nm": f.rmse_nm,
+                        "counted": f.n_counted,
+                    }
+                    for f in m.fits_after
+                ]
                 for m in self.members
             ],
             "parameters": _spread(self.members),

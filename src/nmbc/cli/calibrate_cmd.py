@@ -139,6 +139,25 @@ def register(app: typer.Typer) -> None:
         prior_weight: float = typer.Option(
             None, "--prior-weight", help="MAP prior towards the starting values (0: off)."
         ),
+        ensemble: int = typer.Option(
+            None,
+            "--ensemble",
+            help="Calibrate N parameter sets (seeds SEED..SEED+N-1, each but the first on a "
+            "random half of the gait cycles) on Dask and store all N (a confidence band on "
+            "every estimate).",
+        ),
+        scheduler: str = typer.Option(
+            None,
+            "--scheduler",
+            help="Dask scheduler tcp://HOST:PORT for --ensemble (default: $NMBC_DASK_SCHEDULER, "
+            "else a local cluster).",
+        ),
+        workers: int = typer.Option(
+            None, "--workers", help="Local cluster worker processes (default: one per core)."
+        ),
+        connect_timeout: float = typer.Option(
+            10.0, "--connect-timeout", help="Seconds to reach the --scheduler."
+        ),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
@@ -231,6 +250,15 @@ def register(app: typer.Typer) -> None:
             settings = replace(settings, relative_temperature=None)
         elif relative_temperature is not None:
             settings = replace(settings, relative_temperature=relative_temperature)
+
+        if ensemble is None and (scheduler is not None or workers is not None):
+            raise ConfigError("--scheduler and --workers go with --ensemble N")
+        if ensemble is not None:
+            _run_ensemble(
+                subj, subject, trials, trial_names, settings, ensemble, scheduler, workers,
+                connect_timeout, output, seed, pretune_report, quiet, as_json,
+            )  # fmt: skip
+            return
 
         stop = {"requested": False}
 
@@ -328,3 +356,89 @@ def register(app: typer.Typer) -> None:
                 f"[{c['lower']:.4g}, {c['upper']:.4g}]",
             )
         console.print(tab)
+
+
+def _run_ensemble(
+    subj, subject: Path, trials, trial_names, settings, n: int, scheduler, workers,
+    connect_timeout: float, output: Path, seed: int, pretune_report, quiet: bool, as_json: bool,
+) -> None:  # fmt: skip
+    """``--ensemble N``: N calibrations on Dask, one subject file holding all of them."""
+    from nmbc.calibration.calibrator import Calibrator
+    from nmbc.calibration.ensemble import member_seeds
+    from nmbc.model.subject import save_subject
+
+    member_seeds(n, seed)  # bad N or seed: the one-line error before a cluster starts
+    t0 = time.perf_counter()
+    progress = None
+    task = None
+    if not quiet and not as_json:
+        progress = Progress(
+            TextColumn("[bold]ensemble[/]"),
+            BarColumn(),
+            TextColumn("{task.completed:>3.0f}/{task.total:.0f} members"),
+            TextColumn("{task.fields[note]}"),
+            TimeElapsedColumn(),
+            console=console,
+            transient=False,
+        )
+        task = progress.add_task("ens", total=n, note="")
+    retried: list[int] = []
+
+    def on_member(i: int, outcome) -> None:
+        if outcome.retried:
+            retried.append(i)
+        if progress is not None and task is not None:
+            note = f"member {i} done in {outcome.seconds:.0f} s" if outcome.ok else (
+                f"[red]member {i} failed[/]")  # fmt: skip
+            if retried:
+                note += f" [yellow](retried: {', '.join(map(str, retried))})[/]"
+            progress.update(task, advance=1, note=note)
+
+    cal = Calibrator(settings)
+    kw = {"scheduler": scheduler, "workers": workers, "connect_timeout": connect_timeout}
+    if progress is not None:
+        with progress:
+            res = cal.fit_ensemble(subj, trials, n, on_member=on_member, **kw)
+    else:
+        res = cal.fit_ensemble(subj, trials, n, on_member=on_member, **kw)
+    objectives = ", ".join(f"{m.objective:.4g}" for m in res.members)
+    written = _save_replacing(
+        save_subject,
+        res.subject,
+        output,
+        header=f"nmbc subject calibrated from {subject.name} on {', '.join(trial_names)}: "
+        f"ensemble of {n} (seeds {seed}..{seed + n - 1}; objectives {objectives})",
+    )
+    summary = {
+        "output": str(written),
+        "trials": trial_names,
+        "pretune": pretune_report,
+        "ensemble": res.summary(),
+        "command_time_s": time.perf_counter() - t0,
+    }
+    if as_json:
+        print_json(summary)
+        return
+    console.print(
+        f"ensemble of {n} in {res.wall_time_s:.1f} s on {escape(res.cluster)} → "
+        f"[bold]{escape(str(written))}[/]",
+        soft_wrap=True,
+    )
+    if res.retried:
+        console.print(
+            f"[yellow]member(s) {', '.join(map(str, res.retried))} ran again: their worker "
+            "died while running them[/]"
+        )
+    tab = RichTable("member", "seed", "objective", "trials (R² after)", box=None)
+    for i, m in enumerate(res.members):
+        fits = ", ".join(f"{f.trial} {f.r2:.3f}" for f in m.fits_after)
+        tab.add_row(str(i), str(res.seeds[i]), f"{m.objective:.4g}", fits)
+    console.print(tab)
+    tab = RichTable("parameter", "member 0", "min", "max", "bounds", box=None)
+    for row in res.summary()["parameters"]:
+        flag = " [yellow](a member at a bound)[/]" if any(row["at_bound"]) else ""
+        tab.add_row(
+            escape(row["label"]), f"{row['values'][0]:.4g}", f"{row['min']:.4g}",
+            f"{row['max']:.4g}{flag}", f"[{row['lower']:.4g}, {row['upper']:.4g}]",
+        )  # fmt: skip
+    console.print(tab)

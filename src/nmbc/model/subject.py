@@ -9,6 +9,7 @@ file, the field path and the offending value.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import tomllib
@@ -260,7 +261,7 @@ class EnsembleResidual(BaseModel):
     @model_validator(mode="after")
     def _check(self) -> EnsembleResidual:
         p = self.probabilities
-        if any(b <= a for a, b in zip(p, p[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(p)):
             raise ValueError("probabilities must be strictly increasing")
         if any(b < a for a, b in zip(self.edges, self.edges[1:], strict=False)):
             raise ValueError("edges must be increasing")
@@ -272,7 +273,7 @@ class EnsembleResidual(BaseModel):
         for k, row in enumerate(self.quantiles):
             if len(row) != len(p):
                 raise ValueError(f"quantiles[{k}]: expected {len(p)} values, got {len(row)}")
-            if any(b < a for a, b in zip(row, row[1:], strict=False)):
+            if any(b < a for a, b in itertools.pairwise(row)):
                 raise ValueError(f"quantiles[{k}] must be non-decreasing")
         if self.frames and len(self.frames) != len(self.quantiles):
             raise ValueError(f"frames: expected {len(self.quantiles)} counts")
