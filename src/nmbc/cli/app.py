@@ -62,6 +62,7 @@ def _register_optional() -> None:
         "emg_cmd",
         "calibrate_cmd",
         "validate_cmd",
+        "batch_cmd",
         "control_cmd",
         "runtime_cmd",
         "analysis_cmd",
