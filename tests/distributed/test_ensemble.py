@@ -95,7 +95,7 @@ def test_the_subject_file_holds_every_member(ensemble, tmp_path) -> None:
 def test_the_band_covers_held_out_frames(ensemble) -> None:
     _, res = ensemble
     test = trial("test", 8.0, 7)  # the same process, other noise
-    est, band = estimate_band(res.subject, test)
+    _est, band = estimate_band(res.subject, test)
     sc = band_scores(band, {"ankle_angle_r": test.torques["ankle_angle_r"]})["ankle_angle_r"]
     # 90 % band of an AR(1) error with a 0.1 s time constant, from 4 out-of-bag cycles of
     # 2 members: the coverage of 800 correlated frames scatters by several percent.

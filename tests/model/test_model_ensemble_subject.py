@@ -95,7 +95,7 @@ def _raw(subjects, change=None):
         (
             {"residual": {"hip_flexion_r": {"probabilities": [0.1, 0.9], "quantiles": [[-1, 1]]}}},
             r"ensemble.residual.hip_flexion_r: not a DOF",
-        ),  # fmt: skip
+        ),
     ],
 )
 def test_bad_ensemble_tables_name_the_field(members, change, pattern) -> None:
