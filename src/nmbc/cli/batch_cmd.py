@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
                 TextColumn("{task.fields[note]}"), TimeElapsedColumn(),
                 console=console, transient=False,
             )  # fmt: skip
-            task = progress.add_task("rows", total=None, note="")
+            task = progress.add_task("rows", total=0, note="")
         counts = {"ok": 0, "error": 0, "skipped": 0, "retried": 0}
 
         def on_row(r) -> None:
