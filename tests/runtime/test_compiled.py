@@ -203,7 +203,9 @@ def test_compiled_run_over_lsl_follows_the_estimate_and_latches_a_nan(walk36, tm
     assert rep.model_updates == trial.n_frames  # every frame estimated once
     assert [f.cause for f in rep.faults] == [FaultCause.ESTIMATE_NONFINITE]
     assert rep.tripped_at_end
-    assert rep.ticks > 2500 and rep.tick.p50 < 200e-6
+    # About 3000 ticks at 1 kHz; the loop's timing is the benchmark's business, and a loaded
+    # machine misses some, so only that the 1 kHz loop ran and a tick fits in its period.
+    assert rep.ticks > 1000 and rep.tick.p50 < 1e-3
     rec = read_recording(run.recording_dir)
     cmd = rec["command"]
     c = cmd.values[:, 0]
