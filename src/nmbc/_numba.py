@@ -1,21 +1,209 @@
-"""Numba flags shared by every kernel, in one place.
+"""The ``jit`` decorator every kernel uses: numba flags in one place, numba imported on first use.
 
-``cache=True`` keeps compiled kernels between runs; fastmath stays off so kernels agree with their
-pure-Python references to rounding, and NaN checks inside kernels keep working.
+``JIT_FLAGS`` hold the project's flags: the on-disk cache on (:mod:`nmbc._cache`, whose key
+covers the source of every kernel module, so it cannot go stale), fastmath off so that kernels
+agree with their pure-Python references to rounding and NaN checks inside kernels keep working,
+and ``nogil`` so that the compiled command loop runs beside Python threads.
+
+Importing numba takes a third of a second and creating its dispatchers more, so ``jit`` does not
+import it: it returns a :class:`LazyKernel` that keeps the Python function. The first call of
+any kernel (or any use of a dispatcher attribute such as ``signatures``) imports numba once and
+turns every kernel defined so far into its numba dispatcher, replacing the module globals that
+name them, so that compiled callers resolve their callees to dispatchers as usual. Kernels
+defined after that are dispatchers from the start. Commands that never run a kernel (``nmbc
+--help``, ``inspect``, ``subject check``) therefore never import numba.
+
+:func:`add_compile_listener` lets the CLI name what numba compiles while it compiles it
+(numba's ``numba:compile`` event, which fires only when a signature is not in the cache).
 """
 
 from __future__ import annotations
 
-from numba import njit
+import functools
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
 
-JIT_FLAGS: dict[str, bool] = {"cache": True, "fastmath": False, "nogil": True}
+JIT_FLAGS: dict[str, Any] = {"cache": True, "fastmath": False, "nogil": True}
 
-__all__ = ["JIT_FLAGS", "jit"]
+__all__ = [
+    "JIT_FLAGS",
+    "LazyKernel",
+    "add_compile_listener",
+    "jit",
+    "kernels",
+    "numba_loaded",
+    "remove_compile_listener",
+]
+
+_lock = threading.RLock()
+_pending: list[LazyKernel] = []  # made before numba was imported, in definition order
+_dispatchers: list[Any] = []  # every kernel's numba dispatcher, in definition order
+_ready = False  # numba imported and every pending kernel turned into its dispatcher
+_listeners: list[CompileListener] = []
+
+#: ``listener(event, name, depth, seconds)``: ``event`` is ``"start"`` or ``"end"``, ``name`` the
+#: kernel's ``module.qualname``, ``depth`` how many compilations enclose this one (callees are
+#: compiled while their caller is typed), ``seconds`` the compilation's duration (``"end"``).
+CompileListener = Callable[[str, str, int, float], None]
 
 
-def jit(func=None, **overrides):
-    """``numba.njit`` with the project's flags (overrides only where a test justifies them)."""
+class LazyKernel:
+    """A kernel before numba is imported: the Python function and its flags.
+
+    Calling it, or reading any dispatcher attribute, imports numba and turns every pending
+    kernel into its dispatcher (:func:`_materialize`); the call then goes to the dispatcher.
+    ``py_func`` and the function's name and docstring are available without numba.
+    """
+
+    __slots__ = ("__dict__", "_dispatcher", "flags", "py_func")
+
+    def __init__(self, py_func: Callable[..., Any], flags: dict[str, Any]) -> None:
+        self.py_func = py_func
+        self.flags = flags
+        self._dispatcher: Any = None
+        functools.update_wrapper(self, py_func)
+
+    @property
+    def dispatcher(self) -> Any:
+        """The numba dispatcher (imports numba on first use)."""
+        if self._dispatcher is None:
+            _materialize()
+        return self._dispatcher
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.dispatcher(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        # Only reached for names not set on the proxy (signatures, overloads, stats, ...).
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.dispatcher, name)
+
+    def __repr__(self) -> str:
+        state = "compiled on demand" if self._dispatcher is None else repr(self._dispatcher)
+        return f"<nmbc kernel {self.py_func.__module__}.{self.py_func.__qualname__}: {state}>"
+
+
+def jit(func: Callable[..., Any] | None = None, **overrides: Any) -> Any:
+    """``numba.njit`` with the project's flags (overrides only where a test justifies them).
+
+    Use as ``@jit`` or ``@jit(inline="always")``. Returns a :class:`LazyKernel` until numba has
+    been imported for a kernel, a numba dispatcher after.
+    """
     flags = {**JIT_FLAGS, **overrides}
     if func is None:
-        return lambda f: njit(**flags)(f)
-    return njit(**flags)(func)
+        return lambda f: _make(f, flags)
+    return _make(func, flags)
+
+
+def _make(func: Callable[..., Any], flags: dict[str, Any]) -> Any:
+    with _lock:
+        if _ready:
+            return _dispatcher_for(func, flags)
+        kernel = LazyKernel(func, flags)
+        _pending.append(kernel)
+        return kernel
+
+
+def _dispatcher_for(func: Callable[..., Any], flags: dict[str, Any]) -> Any:
+    from numba import njit
+
+    flags = dict(flags)
+    cache = flags.pop("cache", False)
+    disp = njit(**flags)(func)
+    if cache and hasattr(disp, "_cache"):  # not under NUMBA_DISABLE_JIT (a plain function)
+        from nmbc._cache import KernelCache
+
+        # What numba's enable_caching() does, with nmbc's cache (a key over every kernel file).
+        disp._cache = KernelCache(disp.py_func)
+    if hasattr(disp, "signatures"):
+        _dispatchers.append(disp)
+    return disp
+
+
+def _materialize() -> None:
+    """Import numba, make every pending kernel's dispatcher and point the globals at them."""
+    global _ready
+    with _lock:
+        if _ready:
+            return
+        _install_event_listener()
+        for kernel in _pending:
+            kernel._dispatcher = _dispatcher_for(kernel.py_func, kernel.flags)
+        swap = {id(k): k._dispatcher for k in _pending}
+        namespaces = [getattr(m, "__dict__", None) for m in list(sys.modules.values())]
+        namespaces += [k.py_func.__globals__ for k in _pending]
+        seen: set[int] = set()
+        for ns in namespaces:
+            if not isinstance(ns, dict) or id(ns) in seen:
+                continue
+            seen.add(id(ns))
+            for name, value in list(ns.items()):
+                if type(value) is LazyKernel and id(value) in swap:
+                    ns[name] = swap[id(value)]
+        _pending.clear()
+        _ready = True
+
+
+def numba_loaded() -> bool:
+    """Whether the kernels have been handed to numba yet (numba imported for a kernel)."""
+    return _ready
+
+
+def kernels() -> Iterator[Any]:
+    """Every kernel's numba dispatcher made so far (imports numba)."""
+    _materialize()
+    return iter(list(_dispatchers))
+
+
+# ---- compile events ---------------------------------------------------------------------------
+def add_compile_listener(listener: CompileListener) -> None:
+    """Call ``listener`` when numba starts and ends compiling a kernel (cache misses only)."""
+    with _lock:
+        _listeners.append(listener)
+
+
+def remove_compile_listener(listener: CompileListener) -> None:
+    """Stop calling ``listener`` (no error if it was not added)."""
+    with _lock:
+        if listener in _listeners:
+            _listeners.remove(listener)
+
+
+_event_installed = False
+
+
+def _install_event_listener() -> None:
+    global _event_installed
+    if _event_installed:
+        return
+    from numba.core import event
+
+    stack: list[tuple[str, float]] = []
+
+    class _Forward(event.Listener):
+        def on_start(self, ev: Any) -> None:
+            name = _name(ev.data.get("dispatcher"))
+            stack.append((name, time.perf_counter()))
+            for f in list(_listeners):
+                f("start", name, len(stack) - 1, 0.0)
+
+        def on_end(self, ev: Any) -> None:
+            if not stack:
+                return
+            name, t0 = stack.pop()
+            for f in list(_listeners):
+                f("end", name, len(stack), time.perf_counter() - t0)
+
+    event.register("numba:compile", _Forward())
+    _event_installed = True
+
+
+def _name(dispatcher: Any) -> str:
+    func = getattr(dispatcher, "py_func", None)
+    if func is None:
+        return repr(dispatcher)
+    return f"{func.__module__}.{func.__qualname__}"

@@ -3,73 +3,52 @@
 See ``docs/analysis.md`` for the recording format and the exact definitions.
 """
 
-from nmbc.analysis.gait import (
-    EventAgreement,
-    GaitCycles,
-    GaitEvents,
-    compare_events,
-    cycles_from_events,
-    grf_heel_strikes,
-    knee_events,
-    resample_cycles,
-    segment_trial,
-)
-from nmbc.analysis.metrics import (
-    CycleData,
-    GaitOptions,
-    cycle_data,
-    iqr_inliers,
-    rms,
-    segment_inliers,
-)
-from nmbc.analysis.pipeline import ALL, Analysis, AnalysisOptions, Column, Comparison, analyze
-from nmbc.analysis.recording import (
-    Recording,
-    RecordingMeta,
-    Segment,
-    load_conditions,
-    load_recording,
-    load_recordings,
-)
-from nmbc.analysis.stats import (
-    TestOutcome,
-    bonferroni_threshold,
-    compare_samples,
-    mixed_model_test,
-    percent_change,
-)
+from nmbc._lazy import exports
 
-__all__ = [
-    "ALL",
-    "Analysis",
-    "AnalysisOptions",
-    "Column",
-    "Comparison",
-    "CycleData",
-    "EventAgreement",
-    "GaitCycles",
-    "GaitEvents",
-    "GaitOptions",
-    "Recording",
-    "RecordingMeta",
-    "Segment",
-    "TestOutcome",
-    "analyze",
-    "bonferroni_threshold",
-    "compare_events",
-    "compare_samples",
-    "cycle_data",
-    "cycles_from_events",
-    "grf_heel_strikes",
-    "iqr_inliers",
-    "knee_events",
-    "load_conditions",
-    "load_recording",
-    "load_recordings",
-    "mixed_model_test",
-    "percent_change",
-    "resample_cycles",
-    "rms",
-    "segment_inliers",
-    "segment_trial",
-]
+__getattr__, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".gait": (
+            "EventAgreement",
+            "GaitCycles",
+            "GaitEvents",
+            "compare_events",
+            "cycles_from_events",
+            "grf_heel_strikes",
+            "knee_events",
+            "resample_cycles",
+            "segment_trial",
+        ),
+        ".metrics": (
+            "CycleData",
+            "GaitOptions",
+            "cycle_data",
+            "iqr_inliers",
+            "rms",
+            "segment_inliers",
+        ),
+        ".pipeline": (
+            "ALL",
+            "Analysis",
+            "AnalysisOptions",
+            "Column",
+            "Comparison",
+            "analyze",
+        ),
+        ".recording": (
+            "Recording",
+            "RecordingMeta",
+            "Segment",
+            "load_conditions",
+            "load_recording",
+            "load_recordings",
+        ),
+        ".stats": (
+            "TestOutcome",
+            "bonferroni_threshold",
+            "compare_samples",
+            "mixed_model_test",
+            "percent_change",
+        ),
+    },
+)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from typing import Any
 
-import numpy as np
 from rich.console import Console
 
 console = Console()
@@ -14,9 +14,10 @@ err_console = Console(stderr=True)
 
 
 def _default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
+    np = sys.modules.get("numpy")  # numpy values exist only if numpy is loaded: never import it
+    if np is not None and isinstance(obj, np.ndarray):
         return obj.tolist()
-    if isinstance(obj, np.generic):
+    if np is not None and isinstance(obj, np.generic):
         return obj.item()
     if hasattr(obj, "__fspath__"):
         return str(obj)
@@ -31,6 +32,9 @@ def _clean(obj: Any) -> Any:
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_clean(v) for v in obj]
+    np = sys.modules.get("numpy")  # no numpy loaded: no numpy values to convert
+    if np is None:
+        return obj
     if isinstance(obj, np.ndarray):
         return _clean(obj.tolist())
     if isinstance(obj, np.generic):

@@ -13,45 +13,41 @@
 See ``docs/control.md``.
 """
 
-from nmbc.control.assistance import (
-    Assistance,
-    AssistanceParams,
-    AssistanceState,
-    BilateralAssistance,
-    Fault,
-)
-from nmbc.control.config import ControlConfig, default_config_path, load_control_config
-from nmbc.control.controller import (
-    ControllerDesign,
-    SimulationResult,
-    TorqueController,
-    closed_loop_tick,
-    design_gains,
-    simulate,
-)
-from nmbc.control.passivity import PassivityReport, check_passivity, design_controller
-from nmbc.control.sea import SeaParams, SeaPlant, SeaState, discretize
+from nmbc._lazy import exports
 
-__all__ = [
-    "Assistance",
-    "AssistanceParams",
-    "AssistanceState",
-    "BilateralAssistance",
-    "ControlConfig",
-    "ControllerDesign",
-    "Fault",
-    "PassivityReport",
-    "SeaParams",
-    "SeaPlant",
-    "SeaState",
-    "SimulationResult",
-    "TorqueController",
-    "check_passivity",
-    "closed_loop_tick",
-    "default_config_path",
-    "design_controller",
-    "design_gains",
-    "discretize",
-    "load_control_config",
-    "simulate",
-]
+__getattr__, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".assistance": (
+            "Assistance",
+            "AssistanceParams",
+            "AssistanceState",
+            "BilateralAssistance",
+            "Fault",
+        ),
+        ".config": (
+            "ControlConfig",
+            "default_config_path",
+            "load_control_config",
+        ),
+        ".controller": (
+            "ControllerDesign",
+            "SimulationResult",
+            "TorqueController",
+            "closed_loop_tick",
+            "design_gains",
+            "simulate",
+        ),
+        ".passivity": (
+            "PassivityReport",
+            "check_passivity",
+            "design_controller",
+        ),
+        ".sea": (
+            "SeaParams",
+            "SeaPlant",
+            "SeaState",
+            "discretize",
+        ),
+    },
+)

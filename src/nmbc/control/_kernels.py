@@ -157,8 +157,9 @@ def _controller_step(params, state, reference, measured):
     nd = int(params[C_DOB_DELAY])
     if state[CS_INIT] == 0.0:
         # start at rest: the inner reference equals the measured torque, so d̂ starts at 0
-        _biquad_rest(params, C_F, state, CS_F, measured)
-        _biquad_rest(params, C_Q, state, CS_Q, measured)
+        # (np.int64 offsets: literal ones would compile one copy of the biquad per offset)
+        _biquad_rest(params, np.int64(C_F), state, np.int64(CS_F), measured)
+        _biquad_rest(params, np.int64(C_Q), state, np.int64(CS_Q), measured)
         for i in range(nd):
             state[CS_HIST + i] = measured
         state[CS_Y_PREV] = measured
@@ -167,8 +168,8 @@ def _controller_step(params, state, reference, measured):
     raw = (measured - state[CS_Y_PREV]) * params[C_FS]
     a = params[C_DA]
     deriv = a * state[CS_DERIV] + (1.0 - a) * raw
-    f = _biquad(params, C_F, state, CS_F, measured)
-    q = _biquad(params, C_Q, state, CS_Q, state[CS_HIST + nd - 1])
+    f = _biquad(params, np.int64(C_F), state, np.int64(CS_F), measured)
+    q = _biquad(params, np.int64(C_Q), state, np.int64(CS_Q), state[CS_HIST + nd - 1])
     dhat = f - q
     u = reference - params[C_ALPHA] * dhat
     kff = params[C_KFF]

@@ -165,7 +165,7 @@ def discretize(params: SeaParams) -> Discretization:
     M[:n, n : 2 * n] = np.eye(n) * T
     M[n : 2 * n, 2 * n :] = np.eye(n) * T
     E = expm(M)
-    ad = E[:n, :n]
+    ad = np.ascontiguousarray(E[:n, :n])  # C order, as the kernels' other callers pass it
     g1 = E[:n, n : 2 * n]  # ∫0^T e^{As} ds
     g2 = E[:n, 2 * n :]  # ∫0^T ∫0^s e^{Ar} dr ds
     bd = g1 @ B

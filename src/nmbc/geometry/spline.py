@@ -21,7 +21,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import BSpline
 
 __all__ = ["MuscleSpline", "SplineAxis", "fit_tensor_spline"]
 
@@ -116,6 +115,8 @@ class SplineAxis:
 
         ``x`` must lie in ``[lo, hi]``.
         """
+        from scipy.interpolate import BSpline  # here: only fitting needs scipy
+
         x = np.asarray(x, dtype=float)
         if np.any(x < self.lo) or np.any(x > self.hi):
             raise ValueError(f"axis '{self.coordinate}': values outside [{self.lo}, {self.hi}]")

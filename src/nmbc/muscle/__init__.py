@@ -4,46 +4,35 @@ The hot loops are the compiled kernels of :mod:`nmbc.muscle._kernels`; the objec
 inputs and hold parameters (see ``docs/model.md``).
 """
 
-from nmbc.muscle.activation import activation_trajectory, exponential_activation, neural_recursion
-from nmbc.muscle.curves import (
-    ACTIVE_FORCE_LENGTH,
-    CEINMS_TENDON_POINTS,
-    FORCE_VELOCITY,
-    PASSIVE_FORCE_LENGTH,
-    CurveSet,
-    PiecewiseCubic,
-    fmm_spline,
-    pchip_spline,
-    tendon_force,
-    tendon_stiffness,
-)
-from nmbc.muscle.mtu import (
-    STATUS_BITS,
-    MuscleTendonOptions,
-    MuscleTendonParams,
-    MuscleTendonTrajectory,
-    MuscleTendonUnits,
-    describe_status,
-)
+from nmbc._lazy import exports
 
-__all__ = [
-    "ACTIVE_FORCE_LENGTH",
-    "CEINMS_TENDON_POINTS",
-    "FORCE_VELOCITY",
-    "PASSIVE_FORCE_LENGTH",
-    "STATUS_BITS",
-    "CurveSet",
-    "MuscleTendonOptions",
-    "MuscleTendonParams",
-    "MuscleTendonTrajectory",
-    "MuscleTendonUnits",
-    "PiecewiseCubic",
-    "activation_trajectory",
-    "describe_status",
-    "exponential_activation",
-    "fmm_spline",
-    "neural_recursion",
-    "pchip_spline",
-    "tendon_force",
-    "tendon_stiffness",
-]
+__getattr__, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".activation": (
+            "activation_trajectory",
+            "exponential_activation",
+            "neural_recursion",
+        ),
+        ".curves": (
+            "ACTIVE_FORCE_LENGTH",
+            "CEINMS_TENDON_POINTS",
+            "FORCE_VELOCITY",
+            "PASSIVE_FORCE_LENGTH",
+            "CurveSet",
+            "PiecewiseCubic",
+            "fmm_spline",
+            "pchip_spline",
+            "tendon_force",
+            "tendon_stiffness",
+        ),
+        ".mtu": (
+            "STATUS_BITS",
+            "MuscleTendonOptions",
+            "MuscleTendonParams",
+            "MuscleTendonTrajectory",
+            "MuscleTendonUnits",
+            "describe_status",
+        ),
+    },
+)

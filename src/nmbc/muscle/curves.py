@@ -50,7 +50,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from nmbc.errors import ConfigError
 
@@ -167,6 +166,8 @@ def _check_points(x: np.ndarray, y: np.ndarray, what: str) -> None:
 
 def pchip_spline(x, y, what: str = "curve") -> PiecewiseCubic:
     """Shape-preserving C¹ cubic through the points (``scipy.interpolate.PchipInterpolator``)."""
+    from scipy.interpolate import PchipInterpolator  # here: scipy takes 0.3 s to import
+
     xa, ya = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     _check_points(xa, ya, what)
     p = PchipInterpolator(xa, ya, extrapolate=False)

@@ -8,51 +8,39 @@ and the command guard), :mod:`~nmbc.runtime.recording` (append-only recording, r
 offline comparison). pylsl is imported only when a stream is opened.
 """
 
-from nmbc.runtime.clock import MonotonicClock
-from nmbc.runtime.loop import LoopConfig, LoopReport, LoopStatus, RealtimeLoop
-from nmbc.runtime.protocols import (
-    Actuator,
-    Assistance,
-    Clock,
-    EmgStage,
-    SampleSink,
-    SampleSource,
-    TorqueModel,
-)
-from nmbc.runtime.recording import (
-    RecordingWriter,
-    export_recording,
-    read_recording,
-)
-from nmbc.runtime.safety import (
-    CommandGuard,
-    Fault,
-    FaultCause,
-    SafetyConfig,
-    SafetyMonitor,
-    load_safety_config,
-)
+from nmbc._lazy import exports
 
-__all__ = [
-    "Actuator",
-    "Assistance",
-    "Clock",
-    "CommandGuard",
-    "EmgStage",
-    "Fault",
-    "FaultCause",
-    "LoopConfig",
-    "LoopReport",
-    "LoopStatus",
-    "MonotonicClock",
-    "RealtimeLoop",
-    "RecordingWriter",
-    "SafetyConfig",
-    "SafetyMonitor",
-    "SampleSink",
-    "SampleSource",
-    "TorqueModel",
-    "export_recording",
-    "load_safety_config",
-    "read_recording",
-]
+__getattr__, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".clock": ("MonotonicClock",),
+        ".loop": (
+            "LoopConfig",
+            "LoopReport",
+            "LoopStatus",
+            "RealtimeLoop",
+        ),
+        ".protocols": (
+            "Actuator",
+            "Assistance",
+            "Clock",
+            "EmgStage",
+            "SampleSink",
+            "SampleSource",
+            "TorqueModel",
+        ),
+        ".recording": (
+            "RecordingWriter",
+            "export_recording",
+            "read_recording",
+        ),
+        ".safety": (
+            "CommandGuard",
+            "Fault",
+            "FaultCause",
+            "SafetyConfig",
+            "SafetyMonitor",
+            "load_safety_config",
+        ),
+    },
+)

@@ -378,7 +378,11 @@ def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2
     t_model = f[F_MODEL_TIME] + dt
     c0 = _cpu_now(gettime, ts)
     t0 = _now(gettime, ts)
-    n_bad, n_out = _model_frame(job_q, job_e, dt, t_model, g0, g1, g2, g3, g4, oor, fb, ib, True)
+    # np.bool_, not a literal True: one compiled frame kernel for every caller (a literal
+    # argument makes numba compile a literal-typed copy, seconds each).
+    n_bad, n_out = _model_frame(
+        job_q, job_e, dt, t_model, g0, g1, g2, g3, g4, oor, fb, ib, np.bool_(True)
+    )
     t1 = _now(gettime, ts)
     c1 = _cpu_now(gettime, ts)
     f[F_MODEL_TIME] = t_model
@@ -429,7 +433,7 @@ def _model_turn(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g
     if warm:
         dt = job_dt[0]
         _model_frame(job_q, job_e, dt, f[F_MODEL_TIME] + dt, g0, g1, g2, g3, g4, oor, fb, ib,
-                     False)  # fmt: skip
+                     np.bool_(False))  # fmt: skip
         return _now(gettime, ts)
     return last_warm
 

@@ -1,0 +1,144 @@
+"""numba's on-disk cache for nmbc's kernels, keyed so that it cannot go stale.
+
+numba keys a cached function by the source file that defines it (a hash of that one file) and
+the function's own bytecode. A compiled caller contains its callees' machine code, so after an
+edit of a callee in another file (``muscle/_kernels.py`` called from ``model/_kernels.py`` or
+``runtime/_command.py``) numba would load the caller's old code, with the old callee in it.
+:class:`KernelCache` adds to numba's stamp a hash of the source of EVERY nmbc kernel module
+(:data:`KERNEL_FILES`, as PyTensor keys its cache by the sources of all its C code) and of the
+versions numba's own key leaves out (llvmlite, numpy): any edit of any kernel, an update of
+nmbc or a checkout of another branch recompiles every kernel once, instead of running old
+physics. Only the stamp changes; where the cache lives is numba's choice (``NUMBA_CACHE_DIR``
+if set, else ``__pycache__`` beside the source, else the user's cache folder).
+
+:func:`clear_numba_cache` (``nmbc.clear_numba_cache()``) deletes nmbc's cached kernels.
+
+This relies on numba's caching classes (``numba.core.caching``), so ``pyproject.toml`` pins
+numba to the range it is tested with; ``tests/test_cache.py`` checks the whole behaviour on a
+copy of the package.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.metadata
+from pathlib import Path
+from typing import Any
+
+from numba.core import caching
+from numba.core import config as numba_config
+
+__all__ = ["KERNEL_FILES", "KernelCache", "cache_dirs", "clear_numba_cache", "package_stamp"]
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _kernel_files() -> tuple[Path, ...]:
+    """Every file whose source compiled code depends on: each ``_kernels.py``, the command loop,
+    and the files that decide how kernels are compiled and cached."""
+    files = set(PACKAGE_DIR.glob("**/_kernels.py"))
+    files |= {PACKAGE_DIR / "runtime" / "_command.py", PACKAGE_DIR / "_numba.py", Path(__file__)}
+    return tuple(sorted(p.resolve() for p in files if p.is_file()))
+
+
+#: The files hashed into every kernel's cache stamp (found once, at import).
+KERNEL_FILES: tuple[Path, ...] = _kernel_files()
+
+
+@functools.cache
+def package_stamp() -> str:
+    """SHA-256 over the kernel files (path inside the package and bytes) and the versions of
+    numba, llvmlite and numpy."""
+    h = hashlib.sha256()
+    for name in ("numba", "llvmlite", "numpy"):
+        try:
+            version = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:  # pragma: no cover - always installed
+            version = "?"
+        h.update(f"{name}={version}\n".encode())
+    for path in KERNEL_FILES:
+        h.update(path.relative_to(PACKAGE_DIR).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def _check_covered(source: str) -> None:
+    path = Path(source).resolve()
+    if PACKAGE_DIR in path.parents and path not in KERNEL_FILES:
+        # A kernel in a file the stamp does not cover could go stale again: refuse it.
+        raise RuntimeError(
+            f"{path}: nmbc kernels live in '_kernels.py' files (or runtime/_command.py); "
+            "a kernel elsewhere would escape nmbc._cache's stamp (add the file to _kernel_files)"
+        )
+
+
+class _StampedLocator:
+    """numba's locator for the function, with the package stamp added to its source stamp."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def get_source_stamp(self) -> Any:
+        return (self._inner.get_source_stamp(), package_stamp())
+
+
+class _KernelCacheImpl(caching.CompileResultCacheImpl):
+    def __init__(self, py_func: Any) -> None:
+        super().__init__(py_func)
+        _check_covered(self._locator._py_file)
+        self._locator = _StampedLocator(self._locator)
+
+
+class KernelCache(caching.FunctionCache):
+    """numba's ``FunctionCache`` (same files, same places) with the package-wide stamp."""
+
+    _impl_class = _KernelCacheImpl
+
+
+def _locator_classes() -> list[type]:
+    # The locators numba tries for a plain source file, in its order (NUMBA_CACHE_DIR first).
+    names = ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator")
+    return [getattr(caching, n) for n in names if hasattr(caching, n)]
+
+
+def cache_dirs() -> list[Path]:
+    """Folders where numba may have cached nmbc's kernels (existing ones only)."""
+
+    def probe() -> None:  # only its line number is read
+        pass
+
+    dirs: list[Path] = []
+    for source in KERNEL_FILES:
+        for cls in _locator_classes():
+            if cls.__name__.startswith("UserProvided") and not numba_config.CACHE_DIR:
+                continue
+            path = Path(cls(probe, str(source)).get_cache_path())
+            if path.is_dir() and path not in dirs:
+                dirs.append(path)
+    return dirs
+
+
+def clear_numba_cache() -> list[Path]:
+    """Delete every cached compilation of nmbc's kernels; returns the files deleted.
+
+    Never needed for correctness (the cache key covers every kernel source); useful to free
+    disk space or to measure a first run. Looks wherever numba may have put them:
+    ``NUMBA_CACHE_DIR`` when set, ``__pycache__`` beside each kernel file, the user's cache.
+    """
+    stems = {p.stem for p in KERNEL_FILES}
+    removed: list[Path] = []
+    for folder in cache_dirs():
+        for entry in folder.iterdir():
+            stem, _, rest = entry.name.partition(".")
+            if stem in stems and entry.suffix in (".nbi", ".nbc") and rest:
+                try:
+                    entry.unlink()
+                except FileNotFoundError:  # another process removed it first
+                    continue
+                removed.append(entry)
+    return removed
