@@ -36,6 +36,7 @@ __all__ = [
     "kernels",
     "numba_loaded",
     "remove_compile_listener",
+    "signatures",
 ]
 
 _lock = threading.RLock()
@@ -157,6 +158,19 @@ def kernels() -> Iterator[Any]:
     """Every kernel's numba dispatcher made so far (imports numba)."""
     _materialize()
     return iter(list(_dispatchers))
+
+
+def signatures() -> dict[str, list[Any]]:
+    """``module.qualname`` → the signatures compiled (or loaded) so far, per kernel.
+
+    One signature per kernel is the rule (every call site passes the same dtypes and layouts):
+    a second one costs a second compilation of seconds. ``tests/test_numba.py`` checks it.
+    """
+    out: dict[str, list[Any]] = {}
+    for disp in kernels():
+        if disp.signatures:
+            out.setdefault(_name(disp), []).extend(disp.signatures)
+    return out
 
 
 # ---- compile events ---------------------------------------------------------------------------
