@@ -4,9 +4,8 @@
 contract of ``docs/architecture.md``) and then :func:`nmbc.muscle._kernels._model_step_packed`.
 It exists only when the geometry module does (``HAVE_FUSED``).
 
-Numba's on-disk cache checks only this file: after ``nmbc/geometry/_kernels.py`` changes in a
-development checkout, delete ``nmbc/model/__pycache__/_kernels.*.nbi`` so that ``_frame`` picks
-the new geometry kernel up.
+Its cached compilation contains the geometry and muscle kernels; nmbc's cache key covers every
+kernel file (:mod:`nmbc._cache`), so an edit of either recompiles it.
 """
 
 from __future__ import annotations

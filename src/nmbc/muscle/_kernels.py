@@ -1202,7 +1202,10 @@ H_I_CLIP = 30
 N_HEADER = 31
 
 
-@jit(error_model="numpy")
+# Inlined (numba IR) into its callers (model._kernels._frame): a call level less means one
+# compilation less of _model_step's code inside theirs (numba optimises and compiles a callee's
+# linked module again in each caller).
+@jit(inline="always", error_model="numpy")
 def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
     """:func:`_model_step` on packed buffers (layout: the ``H_*`` header of ``I``)."""
     m = ib[H_M]

@@ -18,9 +18,8 @@ own wake-up latency is left.
 With the EMG-driven model the kernel also steps the model (the fused frame kernel of
 ``nmbc.model._kernels`` on the stepper's own buffers) on the frames the Python side queues in
 a job ring, and passes each estimate through :func:`estimate_gate` before the command uses it;
-results go back through a result ring (see :func:`command_loop`). Numba's on-disk cache checks
-only this file: after a change to a model, muscle or geometry kernel in a development checkout,
-delete ``nmbc/runtime/__pycache__/_command.*.nbi``.
+results go back through a result ring (see :func:`command_loop`). The cached compilation of
+the loop contains those kernels; nmbc's cache key covers every kernel file (:mod:`nmbc._cache`).
 
 The arithmetic is the Python path's: :func:`command_tick` = ``Assistance.step`` per side +
 ``CommandGuard.step``; :func:`load_position` = ``SimulatedActuator._load_position`` (tests check
@@ -360,7 +359,11 @@ def estimate_gate(torques, last, has_last, jump):
     return gate, True
 
 
-@jit
+# _GLUE_INLINE: numba links a callee's whole compiled module into each caller and optimises and
+# compiles it again there, so the model's frame kernel (most of the code) was compiled once more
+# for each of _model_job, _model_turn and command_loop (about 4 s of LLVM each on this machine).
+# Inlined into command_loop (numba IR level), these two glue functions add no such level.
+@jit(inline="always")  # see _GLUE_INLINE
 def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
                fb, ib, dof_idx, last, gettime, ts):  # fmt: skip
     """Step the model on the oldest queued frame, gate the estimate and publish it to the
@@ -416,7 +419,7 @@ def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2
     return True
 
 
-@jit
+@jit(inline="always")  # see _GLUE_INLINE
 def _model_turn(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
                 fb, ib, dof_idx, last, gettime, ts, now, last_warm, warm_every):  # fmt: skip
     """One piece of model work: the oldest queued frame, or a warm-up (the step on the last
