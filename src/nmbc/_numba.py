@@ -34,6 +34,7 @@ __all__ = [
     "add_compile_listener",
     "jit",
     "kernels",
+    "notify",
     "numba_loaded",
     "remove_compile_listener",
     "signatures",
@@ -45,10 +46,12 @@ _dispatchers: list[Any] = []  # every kernel's numba dispatcher, in definition o
 _ready = False  # numba imported and every pending kernel turned into its dispatcher
 _listeners: list[CompileListener] = []
 
-#: ``listener(event, name, depth, seconds)``: ``event`` is ``"start"`` or ``"end"``, ``name`` the
-#: kernel's ``module.qualname``, ``depth`` how many compilations enclose this one (callees are
-#: compiled while their caller is typed), ``seconds`` the compilation's duration (``"end"``).
-CompileListener = Callable[[str, str, int, float], None]
+#: ``listener(event, name, depth, seconds, source)``: ``event`` is ``"start"`` or ``"end"``,
+#: ``name`` the kernel's ``module.qualname``, ``depth`` how many compilations enclose this one
+#: (callees are compiled while their caller is typed), ``seconds`` the compilation's duration
+#: (``"end"``), ``source`` ``""`` for this process or the name of a worker process that
+#: reported it (:func:`notify`; ``nmbc warmup`` compiles in several processes).
+CompileListener = Callable[[str, str, int, float, str], None]
 
 
 class LazyKernel:
@@ -187,6 +190,12 @@ def remove_compile_listener(listener: CompileListener) -> None:
             _listeners.remove(listener)
 
 
+def notify(event: str, name: str, depth: int, seconds: float, source: str = "") -> None:
+    """Pass a compile event to every listener (numba's events, or a worker process's)."""
+    for f in list(_listeners):
+        f(event, name, depth, seconds, source)
+
+
 _event_installed = False
 
 
@@ -202,15 +211,13 @@ def _install_event_listener() -> None:
         def on_start(self, ev: Any) -> None:
             name = _name(ev.data.get("dispatcher"))
             stack.append((name, time.perf_counter()))
-            for f in list(_listeners):
-                f("start", name, len(stack) - 1, 0.0)
+            notify("start", name, len(stack) - 1, 0.0)
 
         def on_end(self, ev: Any) -> None:
             if not stack:
                 return
             name, t0 = stack.pop()
-            for f in list(_listeners):
-                f("end", name, len(stack), time.perf_counter() - t0)
+            notify("end", name, len(stack), time.perf_counter() - t0)
 
     event.register("numba:compile", _Forward())
     _event_installed = True

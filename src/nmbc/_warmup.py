@@ -63,6 +63,7 @@ def warmup(
     parts: Sequence[str] = DEFAULT_PARTS,
     subject: Any = None,
     on_part: Callable[[str], None] | None = None,
+    jobs: int = 1,
 ) -> WarmupReport:
     """Compile the kernels of ``parts`` (see :data:`PARTS`) now; returns what it did.
 
@@ -75,10 +76,18 @@ def warmup(
         by default (the kernels' signatures do not depend on the subject).
     on_part
         Called with each part's name before it starts (for progress messages).
+    jobs
+        Parts compiled at once, each in a process of its own (numba compiles one kernel at a
+        time per process); 1 compiles them here, one after the other. Compile events of the
+        worker processes reach this process's listeners (:func:`nmbc._numba.notify`).
     """
     unknown = [p for p in parts if p not in PARTS]
     if unknown:
         raise ConfigError(f"warm-up parts must be among {', '.join(PARTS)}; got {unknown}")
+    todo = [p for p in PARTS if p in parts]
+    path = getattr(subject, "path", subject)
+    if jobs > 1 and len(todo) > 1 and (subject is None or path is not None):
+        return _in_processes(todo, None if path is None else str(path), on_part, jobs)
     from nmbc.model.subject import Subject, load_subject
 
     if subject is None:
@@ -88,15 +97,13 @@ def warmup(
     subj = subject if isinstance(subject, Subject) else load_subject(subject)
     report = WarmupReport()
 
-    def listener(event: str, name: str, depth: int, seconds: float) -> None:
-        if event == "end" and depth == 0:
+    def listener(event: str, name: str, depth: int, seconds: float, source: str) -> None:
+        if event == "end" and depth == 0 and not source:
             report.compiled.append((name, seconds))
 
     _numba.add_compile_listener(listener)
     try:
-        for part in PARTS:
-            if part not in parts:
-                continue
+        for part in todo:
             if on_part is not None:
                 on_part(part)
             t0 = time.perf_counter()
@@ -105,6 +112,67 @@ def warmup(
     finally:
         _numba.remove_compile_listener(listener)
     return report
+
+
+def _in_processes(
+    parts: list[str], subject: str | None, on_part: Callable[[str], None] | None, jobs: int
+) -> WarmupReport:
+    """Each part in a worker process (``python -m nmbc._warmup PART [SUBJECT]``), ``jobs`` at a
+    time; the workers write their compile events and report as JSON lines on stdout."""
+    import json
+    import subprocess
+    import sys
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    report = WarmupReport()
+    lock = threading.Lock()
+
+    def one(part: str) -> None:
+        if on_part is not None:
+            on_part(part)
+        t0 = time.perf_counter()
+        cmd = [sys.executable, "-m", "nmbc._warmup", part, *([subject] if subject else [])]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stdout is not None and proc.stderr is not None
+        for line in proc.stdout:
+            if not line.startswith("{"):
+                continue
+            msg = json.loads(line)
+            if "event" in msg:
+                _numba.notify(msg["event"], msg["name"], msg["depth"], msg["seconds"], part)
+            elif "report" in msg:
+                with lock:
+                    report.compiled.extend(tuple(c) for c in msg["report"]["compiled"])
+                    report.skipped.update(msg["report"]["skipped"])
+        err = proc.stderr.read()
+        if proc.wait() != 0:
+            raise RuntimeError(f"warm-up of {part} failed in its worker process:\n{err}")
+        with lock:
+            report.seconds[part] = time.perf_counter() - t0
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        for f in [pool.submit(one, p) for p in parts]:
+            f.result()
+    report.seconds = {p: report.seconds[p] for p in parts}
+    return report
+
+
+def _worker(argv: list[str]) -> None:
+    """``python -m nmbc._warmup PART [SUBJECT]``: one part here, events as JSON lines."""
+    import json
+    import sys
+
+    def emit(event: str, name: str, depth: int, seconds: float, source: str) -> None:
+        if not source:
+            msg = {"event": event, "name": name, "depth": depth, "seconds": seconds}
+            print(json.dumps(msg), flush=True)
+
+    _numba.add_compile_listener(emit)
+    rep = warmup((argv[0],), subject=argv[1] if len(argv) > 1 else None)
+    out = {"compiled": rep.compiled, "skipped": rep.skipped, "seconds": rep.seconds}
+    print(json.dumps({"report": out}), flush=True)
+    sys.stdout.flush()
 
 
 def _trial(model: Any, n: int = 40, rate: float = 100.0, torques: bool = False) -> Any:
@@ -208,3 +276,9 @@ def _calibrate(subject: Any, report: WarmupReport) -> None:
             subj = Subject.from_dict(raw, subject.path)
             settings = with_budget(preset_settings(preset), 2)
             Calibrator(settings).fit(subj, [trial])
+
+
+if __name__ == "__main__":
+    import sys
+
+    _worker(sys.argv[1:])

@@ -2,22 +2,26 @@
 
 numba compiles a kernel the first time it is called with a signature that is not in the cache
 (:mod:`nmbc._cache`); the model's kernels take seconds each. Without a word the first command
-after an install looks hung, so every CLI command shows, on stderr, which kernel is compiling:
+after an install looks hung, so every CLI command shows which kernel is compiling:
 a live line on a terminal (the outermost kernel and the callee being compiled, with the time so
-far), replaced by one line per kernel when it is done; when stderr is not a terminal, one line as
-each kernel starts. Loading from the cache is silent.
+far), replaced by one line per kernel when it is done; when the output is not a terminal, one
+line on stderr as each kernel starts. Loading from the cache is silent. ``nmbc warmup``
+compiles in several processes at once: their kernels share the line.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from nmbc import _numba
-from nmbc.cli._common import err_console
+from nmbc.cli._common import console, err_console
 
 __all__ = ["CompileReport", "show_compilation"]
+
+_NOTE = "once after an install or update; cached afterwards"
 
 
 def _short(name: str) -> str:
@@ -26,6 +30,14 @@ def _short(name: str) -> str:
     if len(parts) >= 4 and parts[0] == "nmbc":
         return f"{parts[1]}.{parts[-1]}"
     return name
+
+
+@dataclass
+class _Active:
+    outer: str
+    t0: float
+    current: str
+    callees: int = 0
 
 
 class CompileReport:
@@ -38,57 +50,62 @@ class CompileReport:
         self.console = console if console is not None else err_console
         self.compiled: list[tuple[str, float, int]] = []
         self._lock = threading.Lock()
-        self._outer: str | None = None
-        self._t0 = 0.0
-        self._callees = 0
+        self._active: dict[str, _Active] = {}  # by source (process)
         self._status: Any = None
 
-    def __call__(self, event: str, name: str, depth: int, seconds: float) -> None:
+    def __call__(self, event: str, name: str, depth: int, seconds: float, source: str = "") -> None:
         if not name.startswith("nmbc.") and depth > 0:
             return  # numba's own helpers (np.empty, ...) compiled inside a kernel
         try:
             with self._lock:
                 if event == "start":
-                    self._start(name, depth)
+                    self._start(name, depth, source)
                 elif depth == 0:
-                    self._end(name, seconds)
+                    self._end(name, seconds, source)
         except Exception:  # showing progress must never break a compilation
             self._status = None
 
-    def _start(self, name: str, depth: int) -> None:
+    def _start(self, name: str, depth: int, source: str) -> None:
         if depth == 0:
-            self._outer, self._t0, self._callees = name, time.perf_counter(), 0
-            if self.console.is_terminal:
+            self._active[source] = _Active(name, time.perf_counter(), name)
+            if not self.console.is_terminal:
+                self._line(f"compiling {name} ({_NOTE})")
+                return
+            if self._status is None:
                 try:
-                    self._status = self.console.status(self._text(name), spinner="dots")
+                    self._status = self.console.status(self._text(), spinner="dots")
                     self._status.start()
                 except Exception:  # another live display is on screen (a progress bar)
                     self._status = None
-                    self._line(f"compiling {name}")
-            else:
-                self._line(f"compiling {name} (once after an install or update; cached afterwards)")
+                    self._line(f"compiling {name} ({_NOTE})")
+                    return
+        elif source in self._active:
+            self._active[source].callees += 1
+            self._active[source].current = name
+        if self._status is not None:
+            self._status.update(self._text())
+
+    def _text(self) -> str:
+        now = time.perf_counter()
+        items = []
+        for a in self._active.values():
+            inner = "" if a.current == a.outer else f" → {_short(a.current)}"
+            items.append(f"{a.outer}{inner} ({now - a.t0:.0f} s)")
+        return f"nmbc: compiling {' | '.join(items)}; {_NOTE}"
+
+    def _end(self, name: str, seconds: float, source: str) -> None:
+        active = self._active.pop(source, None)
+        callees = active.callees if active is not None else 0
+        self.compiled.append((name, seconds, callees))
+        if self._status is None:
             return
-        self._callees += 1
-        if self._status is not None:
-            self._status.update(self._text(name))
-
-    def _text(self, current: str) -> str:
-        outer = self._outer or current
-        inner = "" if current == outer else f" → {_short(current)}"
-        return (
-            f"nmbc: compiling {outer}{inner} "
-            f"({time.perf_counter() - self._t0:.0f} s; once after an install or update, "
-            "cached afterwards)"
-        )
-
-    def _end(self, name: str, seconds: float) -> None:
-        self.compiled.append((name, seconds, self._callees))
-        if self._status is not None:
+        if not self._active:
             self._status.stop()
             self._status = None
-            extra = f" with {self._callees} callees" if self._callees else ""
-            self._line(f"compiled {name}{extra} in {seconds:.1f} s (cached for later runs)")
-        self._outer = None
+        else:
+            self._status.update(self._text())
+        extra = f" with {callees} callees" if callees else ""
+        self._line(f"compiled {name}{extra} in {seconds:.1f} s (cached for later runs)")
 
     def _line(self, text: str) -> None:
         self.console.print(f"nmbc: {text}", highlight=False, markup=False, soft_wrap=True)
@@ -98,9 +115,14 @@ _installed: CompileReport | None = None
 
 
 def show_compilation() -> CompileReport:
-    """Install the CLI's compile report once per process (idempotent); returns it."""
+    """Install the CLI's compile report once per process (idempotent); returns it.
+
+    On a terminal it uses the commands' own console (stdout), so that rich's one live display
+    at a time holds: during a progress bar (``nmbc calibrate``) the report prints lines above
+    it instead of a second live line. Otherwise it prints plain lines on stderr.
+    """
     global _installed
     if _installed is None:
-        _installed = CompileReport()
+        _installed = CompileReport(console if console.is_terminal else err_console)
         _numba.add_compile_listener(_installed)
     return _installed

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import typer
@@ -25,6 +26,9 @@ def register(app: typer.Typer) -> None:
             "--clear",
             help="Delete nmbc's numba cache first, so that everything compiles (a first run).",
         ),
+        jobs: int = typer.Option(
+            0, "--jobs", "-j", help="Parts compiled at once, one process each (0: one per CPU)."
+        ),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
         """Compile the model's kernels now (once after an install or update; cached afterwards).
@@ -33,11 +37,16 @@ def register(app: typer.Typer) -> None:
         (estimate, run and calibrate: tens of seconds in all); later runs load them from
         numba's cache (NUMBA_CACHE_DIR if set, else __pycache__ beside nmbc's sources). This
         compiles what estimate, evaluate and run need (with --calibrate, calibrate too) on a
-        short synthetic trial, naming each kernel as it compiles.
+        short synthetic trial, naming each kernel as it compiles; estimate, run and calibrate
+        compile in processes of their own, side by side (--jobs).
         """
+        import os
+
         from nmbc._cache import cache_dirs, clear_numba_cache
         from nmbc._warmup import DEFAULT_PARTS, warmup
+        from nmbc.errors import ConfigError
 
+        t_start = time.perf_counter()
         cleared = len(clear_numba_cache()) if clear else 0
         parts = (*DEFAULT_PARTS, "calibrate") if calibrate else DEFAULT_PARTS
 
@@ -45,13 +54,19 @@ def register(app: typer.Typer) -> None:
             if not as_json:
                 console.print(f"warming up {part}…", highlight=False)
 
-        report = warmup(parts, subject=subject, on_part=on_part)
+        if jobs < 0:
+            raise ConfigError(f"--jobs must be 0 (one per CPU) or more, got {jobs}")
+        if subject is not None and not subject.is_file():
+            raise ConfigError(f"{subject}: subject file not found")
+        n_jobs = jobs or min(len(parts), os.cpu_count() or 1)
+        report = warmup(parts, subject=subject, on_part=on_part, jobs=n_jobs)
         dirs = [str(d) for d in cache_dirs()]
         if as_json:
             print_json(
                 {
                     "seconds": {k: round(v, 3) for k, v in report.seconds.items()},
-                    "total_seconds": round(report.total_seconds, 3),
+                    "wall_seconds": round(time.perf_counter() - t_start, 3),
+                    "jobs": n_jobs,
                     "compiled": [{"kernel": k, "seconds": round(s, 3)} for k, s in report.compiled],
                     "skipped": report.skipped,
                     "cleared_files": cleared,
@@ -63,17 +78,16 @@ def register(app: typer.Typer) -> None:
             console.print(f"cleared {cleared} cached files", highlight=False)
         for part, seconds in report.seconds.items():
             console.print(f"{part}: {seconds:.1f} s", highlight=False)
+        wall = time.perf_counter() - t_start
         for what, why in report.skipped.items():
             console.print(f"[yellow]skipped {what}[/]: {why}", soft_wrap=True)
         n = len(report.compiled)
         if n:
             console.print(
-                f"compiled {n} kernels in {report.total_seconds:.1f} s; cached in "
+                f"compiled {n} kernels in {wall:.1f} s; cached in "
                 f"{', '.join(dirs) or 'numba cache'}",
                 highlight=False,
                 soft_wrap=True,
             )
         else:
-            console.print(
-                f"everything was cached already ({report.total_seconds:.1f} s)", highlight=False
-            )
+            console.print(f"everything was cached already ({wall:.1f} s)", highlight=False)
