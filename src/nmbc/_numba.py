@@ -138,7 +138,7 @@ def _materialize() -> None:
         for kernel in _pending:
             kernel._dispatcher = _dispatcher_for(kernel.py_func, kernel.flags)
         swap = {id(k): k._dispatcher for k in _pending}
-        namespaces = [getattr(m, "__dict__", None) for m in list(sys.modules.values())]
+        namespaces = [_namespace(m) for m in list(sys.modules.values())]
         namespaces += [k.py_func.__globals__ for k in _pending]
         seen: set[int] = set()
         for ns in namespaces:
@@ -150,6 +150,14 @@ def _materialize() -> None:
                     ns[name] = swap[id(value)]
         _pending.clear()
         _ready = True
+
+
+def _namespace(module: Any) -> dict[str, Any] | None:
+    try:  # sys.modules may hold odd objects (lazy proxies of other packages)
+        ns = object.__getattribute__(module, "__dict__")
+    except Exception:
+        return None
+    return ns if isinstance(ns, dict) else None
 
 
 def numba_loaded() -> bool:
