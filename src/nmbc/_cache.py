@@ -23,13 +23,21 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.metadata
+import os
 from pathlib import Path
 from typing import Any
 
 from numba.core import caching
 from numba.core import config as numba_config
 
-__all__ = ["KERNEL_FILES", "KernelCache", "cache_dirs", "clear_numba_cache", "package_stamp"]
+__all__ = [
+    "KERNEL_FILES",
+    "KernelCache",
+    "cache_dirs",
+    "cache_location",
+    "clear_numba_cache",
+    "package_stamp",
+]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -106,21 +114,42 @@ def _locator_classes() -> list[type]:
     return [getattr(caching, n) for n in names if hasattr(caching, n)]
 
 
+def _probe() -> None:  # a function for the locators' constructors (they read its line number)
+    pass
+
+
+def _dirs(source: Path) -> list[Path]:
+    """Every folder numba may use for the kernels of ``source``, in numba's order."""
+    out = []
+    for cls in _locator_classes():
+        if cls.__name__.startswith("UserProvided") and not numba_config.CACHE_DIR:
+            continue
+        out.append(Path(cls(_probe, str(source)).get_cache_path()))
+    return out
+
+
 def cache_dirs() -> list[Path]:
-    """Folders where numba may have cached nmbc's kernels (existing ones only)."""
-
-    def probe() -> None:  # only its line number is read
-        pass
-
-    dirs: list[Path] = []
+    """Where numba caches nmbc's kernels now: ``NUMBA_CACHE_DIR``'s folders if it is set, else
+    ``__pycache__`` beside each kernel file if writable, else the user's cache folder."""
+    out: list[Path] = []
     for source in KERNEL_FILES:
-        for cls in _locator_classes():
-            if cls.__name__.startswith("UserProvided") and not numba_config.CACHE_DIR:
-                continue
-            path = Path(cls(probe, str(source)).get_cache_path())
-            if path.is_dir() and path not in dirs:
-                dirs.append(path)
-    return dirs
+        for path in _dirs(source):
+            probe = path if path.exists() else path.parent
+            if os.access(probe, os.W_OK):  # numba takes the first folder it can write
+                if path not in out:
+                    out.append(path)
+                break
+    return out
+
+
+def cache_location() -> str:
+    """One line for people: where the compiled kernels are kept."""
+    if numba_config.CACHE_DIR:
+        return f"NUMBA_CACHE_DIR ({numba_config.CACHE_DIR})"
+    dirs = cache_dirs()
+    if dirs and all(d.name == "__pycache__" and PACKAGE_DIR in d.parents for d in dirs):
+        return f"__pycache__ folders beside nmbc's sources ({PACKAGE_DIR})"
+    return ", ".join(map(str, dirs))
 
 
 def clear_numba_cache() -> list[Path]:
@@ -132,7 +161,8 @@ def clear_numba_cache() -> list[Path]:
     """
     stems = {p.stem for p in KERNEL_FILES}
     removed: list[Path] = []
-    for folder in cache_dirs():
+    folders = {d for source in KERNEL_FILES for d in _dirs(source) if d.is_dir()}
+    for folder in sorted(folders):
         for entry in folder.iterdir():
             stem, _, rest = entry.name.partition(".")
             if stem in stems and entry.suffix in (".nbi", ".nbc") and rest:

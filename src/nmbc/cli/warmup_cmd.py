@@ -42,7 +42,7 @@ def register(app: typer.Typer) -> None:
         """
         import os
 
-        from nmbc._cache import cache_dirs, clear_numba_cache
+        from nmbc._cache import cache_dirs, cache_location, clear_numba_cache
         from nmbc._warmup import DEFAULT_PARTS, warmup
         from nmbc.errors import ConfigError
 
@@ -84,8 +84,7 @@ def register(app: typer.Typer) -> None:
         n = len(report.compiled)
         if n:
             console.print(
-                f"compiled {n} kernels in {wall:.1f} s; cached in "
-                f"{', '.join(dirs) or 'numba cache'}",
+                f"compiled {n} kernels in {wall:.1f} s; cached in {cache_location()}",
                 highlight=False,
                 soft_wrap=True,
             )
