@@ -56,7 +56,7 @@ def test_sosfilt_block_with_scipy_zi(raw: np.ndarray) -> None:
 
 def test_sosfilt_against_difference_equations(raw: np.ndarray) -> None:
     sos = signal.butter(2, [20, 450], btype="band", fs=2000, output="sos")
-    x = raw[:400, :2]
+    x = np.ascontiguousarray(raw[:400, :2])  # the layout nmbc passes (one compiled signature)
     zi = np.zeros((sos.shape[0], 2, 2))
     y = np.empty_like(x)
     kern._sosfilt_block(sos, zi, x, y)

@@ -448,7 +448,9 @@ class EmgDrivenModel:
         stiffness
             Compute the MTU (and, with slopes, joint) stiffness; by default when slopes are given.
         """
-        t = np.asarray(time, dtype=float)
+        # C-contiguous float64: another layout (a column of a table) would compile the kernels
+        # a second time.
+        t = np.ascontiguousarray(time, dtype=np.float64)
         n, m, d = t.size, len(self.muscle_names), len(self.dof_names)
         exc = _shaped(excitations, (n, m), "excitations")
         lmt = _shaped(lengths, (n, m), "lengths")

@@ -88,5 +88,6 @@ def activation_trajectory(
     P[kern.P_C2] = -0.5 if c2 is None else c2
     P[kern.P_DELAY] = 0.0 if delay is None else delay
     out = np.empty_like(u)
-    kern._activations(np.asarray(time, dtype=float), u, P, 1 if recursive else 0, out)
+    t = np.ascontiguousarray(time, dtype=np.float64)  # the layout every caller passes
+    kern._activations(t, u, P, 1 if recursive else 0, out)
     return out.T

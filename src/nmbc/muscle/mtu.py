@@ -440,7 +440,7 @@ class MuscleTendonUnits:
 
 
 def _check_series(time, values, n_units: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    t = np.asarray(time, dtype=float).reshape(-1)
+    t = np.ascontiguousarray(np.asarray(time, dtype=float).reshape(-1))  # one kernel layout
     v = np.asarray(values, dtype=float)
     if v.ndim != 2 or v.shape != (t.size, n_units):
         raise ConfigError(f"{what} must have shape ({t.size}, {n_units}), got {v.shape}")
