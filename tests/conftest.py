@@ -35,10 +35,11 @@ def gait2392() -> Path:
 
 
 # ---- one compiled signature per kernel --------------------------------------------------------
-# Every call site passes the same dtypes and layouts, so numba compiles each kernel once (a
-# second signature is a second compilation of seconds for a user). At the end of the session
-# (of each xdist worker, collected by the controller) any kernel with more than one signature
-# is listed and the session fails.
+# The commands' workload compiles each kernel for one signature (tests/jit/test_signatures.py
+# asserts it). Tests also call kernels through their public API in other ways on purpose
+# (read-only arrays from Geometry.packed(), an optional argument omitted), so the whole session
+# only reports, at its end, the kernels compiled for more than one signature (per xdist worker,
+# collected by the controller): a new entry there is worth a look, not a failure.
 _SIGNATURES: dict[str, list[str]] = {}
 
 
@@ -51,12 +52,16 @@ def _multi_signatures() -> dict[str, list[str]]:
     return {k: sorted(map(str, v)) for k, v in jit.signatures().items() if len(v) > 1}
 
 
+def _merge(found: dict[str, list[str]]) -> None:
+    for k, v in found.items():
+        _SIGNATURES[k] = sorted({*_SIGNATURES.get(k, []), *v})
+
+
 @pytest.hookimpl(optionalhook=True)
 def pytest_testnodedown(node, error) -> None:  # xdist controller: a worker's findings
     import json
 
-    for k, v in json.loads(getattr(node, "workeroutput", {}).get("nmbc_signatures", "{}")).items():
-        _SIGNATURES[k] = sorted({*_SIGNATURES.get(k, []), *v})
+    _merge(json.loads(getattr(node, "workeroutput", {}).get("nmbc_signatures", "{}")))
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:
@@ -67,16 +72,13 @@ def pytest_sessionfinish(session, exitstatus) -> None:
     if workeroutput is not None:  # an xdist worker: the controller reports
         workeroutput["nmbc_signatures"] = json.dumps(found)
         return
-    for k, v in found.items():
-        _SIGNATURES[k] = sorted({*_SIGNATURES.get(k, []), *v})
-    if _SIGNATURES and session.exitstatus == 0:
-        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+    _merge(found)
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
     if not _SIGNATURES:
         return
-    terminalreporter.section("kernels compiled for more than one signature")
+    terminalreporter.section("kernels compiled for more than one signature in this session")
     for name, sigs in sorted(_SIGNATURES.items()):
         terminalreporter.write_line(f"{name}:")
         for s in sigs:

@@ -4,7 +4,8 @@ A second signature of a kernel (an int where a float was passed before, an F-ord
 array, a literal argument in compiled code) is a second compilation of seconds, paid by users at
 their first run. ``nmbc._warmup`` drives the same code as ``nmbc estimate``, ``run`` and
 ``calibrate``; in a fresh process (no other test's calls), every kernel it touches must end with
-exactly one signature. (``tests/conftest.py`` also checks the whole test session.)
+exactly one signature. (``tests/conftest.py`` lists, after each test session, the kernels the
+tests compiled more than once: tests also use the kernels' public API in other ways on purpose.)
 """
 
 from __future__ import annotations

@@ -244,7 +244,8 @@ def _residual(length, lmt, a, l_prev, dt, lopt, lopt_a, lts, h, damping, vmax, t
     """
     r, _, _, _ = _residual_k(
         length, lmt, a, l_prev, 1.0 / dt if dt > 0.0 else 0.0, 1.0 / lopt, 1.0 / lopt_a, lts,
-        1.0 / lts, h, damping, 1.0 / (vmax * lopt), tmode, bx, cf, sz, -1, -1, -1,
+        1.0 / lts, h, damping, 1.0 / (vmax * lopt), tmode, bx, cf, sz, np.int64(-1),
+        np.int64(-1), np.int64(-1),  # not literal -1: one compiled _residual_k
     )  # fmt: skip
     return r
 
@@ -358,7 +359,7 @@ def _brent_equilibrium(lo, hi, f_lo, f_hi, xtol, maxiter, lmt, a, l_prev, dt, lo
     return _brent_core(
         lo, hi, f_lo, f_hi, xtol, maxiter, lmt, a, l_prev, 1.0 / dt if dt > 0.0 else 0.0,
         1.0 / lopt, 1.0 / lopt_a, lts, 1.0 / lts, h, damping, 1.0 / (vmax * lopt), tmode, bx, cf,
-        sz, -1, -1, -1,
+        sz, np.int64(-1), np.int64(-1), np.int64(-1),  # not literal: one compiled _residual_k
     )  # fmt: skip
 
 
