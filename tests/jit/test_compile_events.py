@@ -1,4 +1,4 @@
-"""The first run says what it compiles (``nmbc._numba`` listeners, ``nmbc.cli._progress``).
+"""The first run says what it compiles (``nmbc._numba`` listeners, ``nmbc.cli._compiling``).
 
 The reference for "numba compiled" is numba's own counters (``dispatcher.stats``: a cache miss
 is a compilation, a hit a load from the cache): the listener must see a compilation exactly when
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from nmbc.cli._progress import CompileReport
+from nmbc.cli._compiling import CompileReport
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 
@@ -89,13 +89,15 @@ def _compile(report, outer, inner, source=""):
     report("end", outer, 0, 2.5, source)
 
 
-def test_report_off_a_terminal_prints_a_line_per_kernel_as_it_starts():
+def test_report_off_a_terminal_prints_nothing_and_logs_each_kernel(caplog):
+    """Pipes and tests keep stdout clean and an error one line: the kernels go to the log."""
     report, buf = _report(terminal=False)
-    _compile(report, "nmbc.model._kernels._frame", "nmbc.muscle._kernels._model_step")
-    lines = buf.getvalue().strip().splitlines()
-    assert lines == [
-        "nmbc: compiling nmbc.model._kernels._frame "
-        "(once after an install or update; cached afterwards)"
+    with caplog.at_level("INFO", logger="nmbc.compile"):
+        _compile(report, "nmbc.model._kernels._frame", "nmbc.muscle._kernels._model_step")
+    assert buf.getvalue() == ""
+    assert [r.getMessage() for r in caplog.records] == [
+        "compiling nmbc.model._kernels._frame (once after an install or update; cached afterwards)",
+        "compiled nmbc.model._kernels._frame in 2.5 s",
     ]
     assert report.compiled == [("nmbc.model._kernels._frame", 2.5, 1)]
 

@@ -152,7 +152,7 @@ def _root(
         level=logging.INFO if verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
     )
-    from nmbc.cli._progress import show_compilation
+    from nmbc.cli._compiling import show_compilation
 
     show_compilation()
 

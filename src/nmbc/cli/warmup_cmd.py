@@ -81,6 +81,8 @@ def register(app: typer.Typer) -> None:
         wall = time.perf_counter() - t_start
         for what, why in report.skipped.items():
             console.print(f"[yellow]skipped {what}[/]: {why}", soft_wrap=True)
+        for kernel, seconds in sorted(report.compiled, key=lambda c: -c[1]):
+            console.print(f"  {seconds:6.1f} s  {kernel}", highlight=False)
         n = len(report.compiled)
         if n:
             console.print(

@@ -2,15 +2,17 @@
 
 numba compiles a kernel the first time it is called with a signature that is not in the cache
 (:mod:`nmbc._cache`); the model's kernels take seconds each. Without a word the first command
-after an install looks hung, so every CLI command shows which kernel is compiling:
-a live line on a terminal (the outermost kernel and the callee being compiled, with the time so
-far), replaced by one line per kernel when it is done; when the output is not a terminal, one
-line on stderr as each kernel starts. Loading from the cache is silent. ``nmbc warmup``
-compiles in several processes at once: their kernels share the line.
+after an install looks hung, so every CLI command shows which kernel is compiling: on a
+terminal a live line (the outermost kernel and the callee being compiled, with the time so far),
+then one line per kernel when it is done. When the output is not a terminal (pipes, tests, CI)
+nothing is printed, so that stdout stays clean for ``--json`` and an error stays one line on
+stderr; each kernel is logged instead (``nmbc -v`` shows it). Loading from the cache is silent.
+``nmbc warmup`` compiles in several processes at once: their kernels share the line.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -22,6 +24,8 @@ from nmbc.cli._common import console, err_console
 __all__ = ["CompileReport", "show_compilation"]
 
 _NOTE = "once after an install or update; cached afterwards"
+
+log = logging.getLogger("nmbc.compile")
 
 
 def _short(name: str) -> str:
@@ -69,7 +73,7 @@ class CompileReport:
         if depth == 0:
             self._active[source] = _Active(name, time.perf_counter(), name)
             if not self.console.is_terminal:
-                self._line(f"compiling {name} ({_NOTE})")
+                log.info("compiling %s (%s)", name, _NOTE)
                 return
             if self._status is None:
                 try:
@@ -97,7 +101,11 @@ class CompileReport:
         active = self._active.pop(source, None)
         callees = active.callees if active is not None else 0
         self.compiled.append((name, seconds, callees))
+        if not self.console.is_terminal:
+            log.info("compiled %s in %.1f s", name, seconds)
+            return
         if self._status is None:
+            self._line(f"compiled {name} in {seconds:.1f} s (cached for later runs)")
             return
         if not self._active:
             self._status.stop()
@@ -119,7 +127,7 @@ def show_compilation() -> CompileReport:
 
     On a terminal it uses the commands' own console (stdout), so that rich's one live display
     at a time holds: during a progress bar (``nmbc calibrate``) the report prints lines above
-    it instead of a second live line. Otherwise it prints plain lines on stderr.
+    it instead of a second live line. Otherwise it only logs (INFO, ``nmbc -v``).
     """
     global _installed
     if _installed is None:
