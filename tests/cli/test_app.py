@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -45,9 +46,10 @@ def test_the_table_lists_every_command_with_its_own_help_line():
 def test_help_lists_the_commands_in_table_order(capsys):
     code, out, _ = run(capsys, "--help")
     assert code == 0
-    positions = [out.find(f" {name} ") for name in cli.COMMANDS]
-    assert -1 not in positions, out
-    assert positions == sorted(positions)
+    panel = out[out.index("Commands") :]
+    # A command's row starts with its name in the first column ("│ name   help...").
+    listed = [m.group(1) for m in re.finditer(r"^\W+ ([a-z][a-z-]*) {2,}\S", panel, re.M)]
+    assert listed == list(cli.COMMANDS), out
 
 
 def test_a_group_shows_its_own_commands(capsys):
