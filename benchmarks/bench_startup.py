@@ -119,7 +119,7 @@ def _first_frame(src: Path, cache: Path, subject: Path, tag: str, tmp: Path) -> 
     )
     spawn = time.monotonic()
     res = subprocess.run([sys.executable, "-c", code, *args], env=_env(src, cache),
-                         capture_output=True, text=True, timeout=300)  # fmt: skip
+                         capture_output=True, text=True, timeout=1800)  # fmt: skip
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
         raise RuntimeError(f"nmbc run failed:\n{res.stderr}")
@@ -216,35 +216,51 @@ def _importtime(name: str, args: list[str], cache: Path) -> None:
 
 
 # ---- the first run: an empty numba cache ---------------------------------------------------
-def bench_cold(before: Path | None) -> None:
+def bench_cold(before: Path | None, with_run: bool) -> None:
+    import json
+
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         fx = _fixtures(tmp)
         print(f"empty numba cache; load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
-        cache = tmp / "cold-warmup"
         code = (
-            "import json, time\n"
+            "import json, sys, time\n"
             "from nmbc._warmup import warmup\n"
             "t0 = time.perf_counter(); c0 = time.process_time()\n"
-            "r = warmup(('estimate', 'run'))\n"
+            "r = warmup(('estimate', 'run'), jobs=int(sys.argv[1]))\n"
             "print(json.dumps({'wall': time.perf_counter() - t0, 'cpu': time.process_time() - c0,"
             " 'parts': r.seconds, 'compiled': r.compiled}))\n"
         )
-        res = subprocess.run([sys.executable, "-c", code], env=_env(AFTER, cache),
-                             capture_output=True, text=True, check=True)  # fmt: skip
-        import json
-
-        out = json.loads(res.stdout.strip().splitlines()[-1])
-        ok = out["wall"] <= 20.0
-        print(f"nmbc warmup (estimate + run), after: {out['wall']:.1f} s wall, "
-              f"{out['cpu']:.1f} s CPU  [target <= 20 s: {'met' if ok else 'MISSED'}]")  # fmt: skip
-        for k, s in sorted(out["compiled"], key=lambda x: -x[1]):
-            print(f"  {s:6.1f} s  {k}")
+        for jobs in (1, 2):
+            cache = tmp / f"cold-warmup-{jobs}"
+            before_ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+            res = subprocess.run([sys.executable, "-c", code, str(jobs)], env=_env(AFTER, cache),
+                                 capture_output=True, text=True, check=True)  # fmt: skip
+            after_ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+            out = json.loads(res.stdout.strip().splitlines()[-1])
+            cpu = after_ru.ru_utime - before_ru.ru_utime + after_ru.ru_stime - before_ru.ru_stime
+            ok = out["wall"] <= 20.0
+            print(f"warmup estimate + run, after, {jobs} process(es): {out['wall']:.1f} s wall, "
+                  f"{cpu:.1f} s CPU  [target <= 20 s: {'met' if ok else 'MISSED'}]")  # fmt: skip
+            if jobs == 1:
+                for k, sec in sorted(out["compiled"], key=lambda x: -x[1]):
+                    print(f"  {sec:6.1f} s  {k}")
         trees = {"after": AFTER, **({"before": before} if before else {})}
         for k, src in trees.items():
-            c = tmp / f"cold-est-{k}"
-            w, cpu = _timed(src, c, _commands(fx)["estimate"])
-            print(f"nmbc estimate, first run, {k}: {w:.1f} s wall, {cpu:.1f} s CPU")
+            w, cpu = _timed(src, tmp / f"cold-est-{k}", _commands(fx)["estimate"])
+            print(f"nmbc estimate (11 frames), first run, {k}: {w:.1f} s wall, {cpu:.1f} s CPU")
+        if with_run:
+            tag = f"bench{uuid.uuid4().hex[:6]}"
+            replay = _replay(tag, tmp / "cache-replay")
+            try:
+                time.sleep(3.0)
+                for k, src in trees.items():
+                    w, cpu = _first_frame(src, tmp / f"cold-run-{k}", fx["subject"], tag, tmp)
+                    print(f"nmbc run, first run, to its first frame, {k}: {w:.1f} s, "
+                          f"{cpu:.1f} s CPU")  # fmt: skip
+            finally:
+                replay.terminate()
+                replay.wait(10)
 
 
 def main() -> int:
@@ -259,7 +275,7 @@ def main() -> int:
         print(f"shared data not found at {SHARED} (set NMBC_SHARED)")
         return 0
     if opts.cold:
-        bench_cold(opts.before)
+        bench_cold(opts.before, not opts.no_run)
     else:
         bench_warm(opts.before, opts.repeat, opts.importtime, not opts.no_run)
     return 0

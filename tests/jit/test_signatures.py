@@ -3,9 +3,12 @@
 A second signature of a kernel (an int where a float was passed before, an F-ordered or sliced
 array, a literal argument in compiled code) is a second compilation of seconds, paid by users at
 their first run. ``nmbc._warmup`` drives the same code as ``nmbc estimate``, ``run`` and
-``calibrate``; in a fresh process (no other test's calls), every kernel it touches must end with
-exactly one signature. (``tests/conftest.py`` lists, after each test session, the kernels the
-tests compiled more than once: tests also use the kernels' public API in other ways on purpose.)
+``calibrate``; in a fresh process (no other test's calls) with an EMPTY numba cache, every kernel
+it touches must end with exactly one signature. The empty cache matters: a caller loaded from
+the cache does not type its callees, so a callee's second signature would go unseen. This is
+the one test that compiles everything (minutes): the feature's end-to-end check.
+(``tests/conftest.py`` lists, after each test session, the kernels the tests compiled more than
+once: tests also use the kernels' public API in other ways on purpose.)
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ print(json.dumps({"signatures": sigs, "skipped": report.skipped}))
 
 
 @pytest.mark.slow
-def test_every_kernel_the_commands_use_has_one_signature():
-    env = dict(os.environ, PYTHONPATH=str(SRC))
+def test_every_kernel_the_commands_use_has_one_signature(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(SRC), NUMBA_CACHE_DIR=str(tmp_path / "empty-cache"))
     res = subprocess.run(
         [sys.executable, "-c", PROBE], capture_output=True, text=True, env=env, timeout=1800
     )

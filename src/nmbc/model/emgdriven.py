@@ -568,8 +568,8 @@ class EmgDrivenModel:
                 P[kern.P_DELAY, i], mode, act,
             )  # fmt: skip
             n_bad += kern._muscle_trajectory(
-                t, prepared.lengths[i], act, P[:, i], opts, sets, bx, cf, sz, out[i], *scratch,
-                status,
+                t, prepared.lengths[i], act, np.ascontiguousarray(P[:, i]), opts, sets, bx, cf, sz,
+                out[i], *scratch, status,
             )  # fmt: skip
         return out, n_bad
 

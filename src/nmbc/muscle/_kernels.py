@@ -909,7 +909,7 @@ def _estimate_muscles(
             time,
             lmt[m],
             act[m],
-            P[:, m],
+            np.ascontiguousarray(P[:, m]),  # C order, as calibration passes it: one signature
             opts,
             sets,
             bx,
