@@ -78,8 +78,11 @@ def warmup(
         Called with each part's name before it starts (for progress messages).
     jobs
         Parts compiled at once, each in a process of its own (numba compiles one kernel at a
-        time per process); 1 compiles them here, one after the other. Compile events of the
-        worker processes reach this process's listeners (:func:`nmbc._numba.notify`).
+        time per process); 1 (the default) compiles them here, one after the other. The parts
+        share callees (the geometry's per-pose kernel, the equilibrium's residual), which
+        separate processes each compile: on this 2-core machine 2 processes took longer (66 s)
+        than one (52 s). Compile events of the worker processes reach this process's listeners
+        (:func:`nmbc._numba.notify`).
     """
     unknown = [p for p in parts if p not in PARTS]
     if unknown:

@@ -27,7 +27,11 @@ def register(app: typer.Typer) -> None:
             help="Delete nmbc's numba cache first, so that everything compiles (a first run).",
         ),
         jobs: int = typer.Option(
-            0, "--jobs", "-j", help="Parts compiled at once, one process each (0: one per CPU)."
+            1,
+            "--jobs",
+            "-j",
+            help="Parts compiled at once, one process each (0: one per CPU); they share "
+            "callees, which each process compiles again, so 1 was fastest on 2 cores.",
         ),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
@@ -37,8 +41,8 @@ def register(app: typer.Typer) -> None:
         (estimate, run and calibrate: tens of seconds in all); later runs load them from
         numba's cache (NUMBA_CACHE_DIR if set, else __pycache__ beside nmbc's sources). This
         compiles what estimate, evaluate and run need (with --calibrate, calibrate too) on a
-        short synthetic trial, naming each kernel as it compiles; estimate, run and calibrate
-        compile in processes of their own, side by side (--jobs).
+        short synthetic trial, naming each kernel as it compiles (--jobs: parts in processes of
+        their own, side by side).
         """
         import os
 
