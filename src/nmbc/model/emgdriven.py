@@ -498,7 +498,9 @@ class EmgDrivenModel:
         stiffness
             Compute the MTU (and, with slopes, joint) stiffness; by default when slopes are given.
         """
-        t = np.asarray(time, dtype=float)
+        # C-contiguous float64: another layout (a column of a table) would compile the kernels
+        # a second time.
+        t = np.ascontiguousarray(time, dtype=np.float64)
         n, m, d = t.size, len(self.muscle_names), len(self.dof_names)
         exc = _shaped(excitations, (n, m), "excitations")
         lmt = _shaped(lengths, (n, m), "lengths")
@@ -616,8 +618,8 @@ class EmgDrivenModel:
                 P[kern.P_DELAY, i], mode, act,
             )  # fmt: skip
             n_bad += kern._muscle_trajectory(
-                t, prepared.lengths[i], act, P[:, i], opts, sets, bx, cf, sz, out[i], *scratch,
-                status,
+                t, prepared.lengths[i], act, np.ascontiguousarray(P[:, i]), opts, sets, bx, cf, sz,
+                out[i], *scratch, status,
             )  # fmt: skip
         return out, n_bad
 
