@@ -73,8 +73,10 @@ def register(app: typer.Typer) -> None:
         ),
         as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
     ) -> None:
-        """Cross-condition validation: calibrate on --train, report on --test per trial and DOF
-        R², RMSE and the timing of the torque peak (all frames), beside the uncalibrated subject
+        """Calibrate on some trials and score the torque on trials the calibration never saw.
+
+        Cross-condition validation: calibrate on --train, report on --test per trial and DOF R²,
+        RMSE and the timing of the torque peak (all frames), beside the uncalibrated subject
         and --reference. Exit code 2 if a test trial shares frames with a train trial or a trial
         lacks inverse dynamics for a fitted DOF."""
         from dataclasses import replace

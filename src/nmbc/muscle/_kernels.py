@@ -258,7 +258,8 @@ def _residual(length, lmt, a, l_prev, dt, lopt, lopt_a, lts, h, damping, vmax, t
     """
     r, _, _, _ = _residual_k(
         length, lmt, a, l_prev, 1.0 / dt if dt > 0.0 else 0.0, 1.0 / lopt, 1.0 / lopt_a, lts,
-        1.0 / lts, h, damping, 1.0 / (vmax * lopt), tmode, bx, cf, sz, -1, -1, -1,
+        1.0 / lts, h, damping, 1.0 / (vmax * lopt), tmode, bx, cf, sz, np.int64(-1),
+        np.int64(-1), np.int64(-1),  # not literal -1: one compiled _residual_k
     )  # fmt: skip
     return r
 
@@ -372,7 +373,7 @@ def _brent_equilibrium(lo, hi, f_lo, f_hi, xtol, maxiter, lmt, a, l_prev, dt, lo
     return _brent_core(
         lo, hi, f_lo, f_hi, xtol, maxiter, lmt, a, l_prev, 1.0 / dt if dt > 0.0 else 0.0,
         1.0 / lopt, 1.0 / lopt_a, lts, 1.0 / lts, h, damping, 1.0 / (vmax * lopt), tmode, bx, cf,
-        sz, -1, -1, -1,
+        sz, np.int64(-1), np.int64(-1), np.int64(-1),  # not literal: one compiled _residual_k
     )  # fmt: skip
 
 
@@ -925,7 +926,7 @@ def _estimate_muscles(
             time,
             lmt[m],
             act[m],
-            P[:, m],
+            np.ascontiguousarray(P[:, m]),  # C order, as calibration passes it: one signature
             opts,
             sets,
             bx,
@@ -1288,7 +1289,10 @@ H_F_FLOOR = 31  # (6, n_channels): EMG floor state (see _model_step)
 N_HEADER = 32
 
 
-@jit(error_model="numpy")
+# Inlined (numba IR) into its callers (model._kernels._frame): a call level less means one
+# compilation less of _model_step's code inside theirs (numba optimises and compiles a callee's
+# linked module again in each caller).
+@jit(inline="always", error_model="numpy")
 def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
     """:func:`_model_step` on packed buffers (layout: the ``H_*`` header of ``I``)."""
     m = ib[H_M]

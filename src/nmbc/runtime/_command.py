@@ -18,9 +18,8 @@ own wake-up latency is left.
 With the EMG-driven model the kernel also steps the model (the fused frame kernel of
 ``nmbc.model._kernels`` on the stepper's own buffers) on the frames the Python side queues in
 a job ring, and passes each estimate through :func:`estimate_gate` before the command uses it;
-results go back through a result ring (see :func:`command_loop`). Numba's on-disk cache checks
-only this file: after a change to a model, muscle or geometry kernel in a development checkout,
-delete ``nmbc/runtime/__pycache__/_command.*.nbi``.
+results go back through a result ring (see :func:`command_loop`). The cached compilation of
+the loop contains those kernels; nmbc's cache key covers every kernel file (:mod:`nmbc._cache`).
 
 The arithmetic is the Python path's: :func:`command_tick` = ``Assistance.step`` per side +
 ``CommandGuard.step``; :func:`load_position` = ``SimulatedActuator._load_position`` (tests check
@@ -360,7 +359,11 @@ def estimate_gate(torques, last, has_last, jump):
     return gate, True
 
 
-@jit
+# _GLUE_INLINE: numba links a callee's whole compiled module into each caller and optimises and
+# compiles it again there, so the model's frame kernel (most of the code) was compiled once more
+# for each of _model_job, _model_turn and command_loop (about 4 s of LLVM each on this machine).
+# Inlined into command_loop (numba IR level), these two glue functions add no such level.
+@jit(inline="always")  # see _GLUE_INLINE
 def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
                fb, ib, dof_idx, last, gettime, ts):  # fmt: skip
     """Step the model on the oldest queued frame, gate the estimate and publish it to the
@@ -378,7 +381,11 @@ def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2
     t_model = f[F_MODEL_TIME] + dt
     c0 = _cpu_now(gettime, ts)
     t0 = _now(gettime, ts)
-    n_bad, n_out = _model_frame(job_q, job_e, dt, t_model, g0, g1, g2, g3, g4, oor, fb, ib, True)
+    # np.bool_, not a literal True: one compiled frame kernel for every caller (a literal
+    # argument makes numba compile a literal-typed copy, seconds each).
+    n_bad, n_out = _model_frame(
+        job_q, job_e, dt, t_model, g0, g1, g2, g3, g4, oor, fb, ib, np.bool_(True)
+    )
     t1 = _now(gettime, ts)
     c1 = _cpu_now(gettime, ts)
     f[F_MODEL_TIME] = t_model
@@ -412,7 +419,7 @@ def _model_job(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2
     return True
 
 
-@jit
+@jit(inline="always")  # see _GLUE_INLINE
 def _model_turn(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g2, g3, g4, oor,
                 fb, ib, dof_idx, last, gettime, ts, now, last_warm, warm_every):  # fmt: skip
     """One piece of model work: the oldest queued frame, or a warm-up (the step on the last
@@ -429,7 +436,7 @@ def _model_turn(i_, f, jobs, results, n_ch, n_c, job_e, job_q, job_dt, g0, g1, g
     if warm:
         dt = job_dt[0]
         _model_frame(job_q, job_e, dt, f[F_MODEL_TIME] + dt, g0, g1, g2, g3, g4, oor, fb, ib,
-                     False)  # fmt: skip
+                     np.bool_(False))  # fmt: skip
         return _now(gettime, ts)
     return last_warm
 
