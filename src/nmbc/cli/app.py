@@ -50,6 +50,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "validate_cmd",
         "Calibrate on some trials and score the torque on trials the calibration never saw.",
     ),
+    "batch": (
+        "batch_cmd",
+        "Run every row of a manifest (a cohort), one Dask task per row.",
+    ),
     "run": (
         "runtime_cmd",
         "Run the model on live LSL streams and publish torques and the exoskeleton command.",
