@@ -10,7 +10,12 @@ Case: the right ankle of CEINMS-RT's uncalibrated subject of this person with nm
 per member, on a 2-worker Dask LocalCluster. Every frame of the test window is counted (no
 spike or heel-strike rule: the band must hold where the torque is hard too).
 
-Run ``python benchmarks/bench_band.py [--members 8] [--budget N] [--tendon T] [--no-cross]``.
+Also (first, needs no shared data): the streaming step of an 8-member ensemble of the 14-MTU
+generic subject (``nmbc.model.band_stepper.EnsembleStepper``: every member's compiled step and the
+band), p50/p99 per frame; target p99 ≤ 100 µs.
+
+Run ``python benchmarks/bench_band.py [--members 8] [--budget N] [--tendon T] [--no-cross]
+[--stepper-only]``.
 """
 
 from __future__ import annotations
@@ -37,13 +42,58 @@ CASES = {
 }
 
 
+def bench_stepper(n_members: int = 8, frames: int = 3000) -> None:
+    """p50/p99 of one ensemble frame (all members and the band), after a warm-up."""
+    import numpy as np
+
+    from nmbc.model.band import fit_residual
+    from nmbc.model.band_stepper import EnsembleStepper
+    from nmbc.model.subject import Subject, ensemble_subject
+    from nmbc.virtual.person import generic_subject
+
+    g = generic_subject()
+    members = []
+    for i in range(n_members):
+        raw = g.data.model_dump(exclude_none=True)
+        for m in raw["muscles"].values():
+            m["strength"] = 0.8 + 0.05 * i
+        members.append(Subject.from_dict(raw, g.path))
+    rng = np.random.default_rng(0)
+    pred = rng.uniform(-80, 10, 2000)
+    res = {d: fit_residual(pred, rng.normal(0, 5, 2000)) for d in g.data.dofs}
+    ens = ensemble_subject(members, seeds=list(range(n_members)), residual=res)
+    st = EnsembleStepper(ens, min_dt=0.01)
+    n_c, n_ch = len(st.coordinate_names), len(st.channel_names)
+    t = np.arange(frames) / 100.0
+    ph = 2 * np.pi * t / 1.1
+    q = np.radians(5 + 12 * np.sin(ph))[:, None] * np.ones(n_c)
+    env = (0.05 + 0.4 * np.clip(np.sin(ph), 0, None) ** 2)[:, None] * np.ones(n_ch)
+    for i in range(200):
+        st.step(env[i], q[i], 0.01)
+    times = np.empty(frames - 200)
+    for k, i in enumerate(range(200, frames)):
+        t0 = time.perf_counter()
+        st.step(env[i], q[i], 0.01)
+        times[k] = time.perf_counter() - t0
+    p50, p99 = np.percentile(times, [50, 99]) * 1e6
+    print(
+        f"streaming ensemble step: {n_members} members x {len(st.steppers[0].model.muscle_names)}"
+        f" MTUs, {len(st.dof_names)} DOFs, {st.steppers[0].model.options.tendon} tendon: "
+        f"p50 {p50:.1f} us, p99 {p99:.1f} us per frame (target p99 <= 100 us); {load()}"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--members", type=int, default=8)
     ap.add_argument("--budget", type=int, default=None, help="max evaluations per member")
     ap.add_argument("--tendon", choices=("elastic", "stiff"), default="elastic")
     ap.add_argument("--no-cross", action="store_true", help="only the both-speeds ensemble")
+    ap.add_argument("--stepper-only", action="store_true", help="only the streaming step")
     args = ap.parse_args()
+    bench_stepper(args.members)
+    if args.stepper_only:
+        return 0
     if not LOW.exists():
         print(f"shared data not found at {LOW}: nothing to benchmark")
         return 0

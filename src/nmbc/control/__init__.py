@@ -25,6 +25,7 @@ __getattr__, __dir__, __all__ = exports(
             "BilateralAssistance",
             "Fault",
         ),
+        ".band_rule": ("BandRule", "band_scale"),
         ".config": (
             "ControlConfig",
             "default_config_path",

@@ -11,6 +11,8 @@ from nmbc._lazy import exports
 __getattr__, __dir__, __all__ = exports(
     globals(),
     {
+        ".band": ("TorqueBand", "ensemble_band", "estimate_band"),
+        ".band_stepper": ("BandFrame", "EnsembleStepper"),
         ".ceinms": ("import_ceinms_subject", "read_ceinms_max_emg"),
         ".create": ("create_subject",),
         ".emgdriven": (
