@@ -13,55 +13,53 @@
 See ``docs/control.md``.
 """
 
-from nmbc.control.assistance import (
-    Assistance,
-    AssistanceFault,
-    AssistanceParams,
-    AssistanceState,
-    BilateralAssistance,
+from typing import Any
+
+from nmbc._lazy import exports
+
+_getattr, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".assistance": (
+            "Assistance",
+            "AssistanceFault",
+            "AssistanceParams",
+            "AssistanceState",
+            "BilateralAssistance",
+        ),
+        ".band_rule": ("BandRule", "band_scale"),
+        ".config": (
+            "ControlConfig",
+            "default_config_path",
+            "load_control_config",
+        ),
+        ".controller": (
+            "ControllerDesign",
+            "SimulationResult",
+            "TorqueController",
+            "closed_loop_tick",
+            "design_gains",
+            "simulate",
+        ),
+        ".passivity": (
+            "PassivityReport",
+            "check_passivity",
+            "design_controller",
+        ),
+        ".sea": (
+            "SeaParams",
+            "SeaPlant",
+            "SeaState",
+            "discretize",
+        ),
+    },
 )
-from nmbc.control.config import ControlConfig, default_config_path, load_control_config
-from nmbc.control.controller import (
-    ControllerDesign,
-    SimulationResult,
-    TorqueController,
-    closed_loop_tick,
-    design_gains,
-    simulate,
-)
-from nmbc.control.passivity import PassivityReport, check_passivity, design_controller
-from nmbc.control.sea import SeaParams, SeaPlant, SeaState, discretize
 
 
-def __getattr__(name: str) -> object:
+def __getattr__(name: str) -> Any:
     # Deprecated names (renamed by issue 18: they collided with nmbc.runtime's).
     if name == "Fault":
         from nmbc.control import assistance
 
         return assistance.__getattr__("Fault")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-__all__ = [
-    "Assistance",
-    "AssistanceFault",
-    "AssistanceParams",
-    "AssistanceState",
-    "BilateralAssistance",
-    "ControlConfig",
-    "ControllerDesign",
-    "PassivityReport",
-    "SeaParams",
-    "SeaPlant",
-    "SeaState",
-    "SimulationResult",
-    "TorqueController",
-    "check_passivity",
-    "closed_loop_tick",
-    "default_config_path",
-    "design_controller",
-    "design_gains",
-    "discretize",
-    "load_control_config",
-    "simulate",
-]
+    return _getattr(name)

@@ -15,67 +15,48 @@ trial as LSL streams), :mod:`~nmbc.runtime.align` (online vs offline comparison)
 imported only when a stream is opened.
 """
 
-from nmbc.runtime.clock import MonotonicClock
-from nmbc.runtime.faults import Fault, FaultCause
-from nmbc.runtime.guard import CommandGuard
-from nmbc.runtime.loop import AuxInput, RealtimeLoop
-from nmbc.runtime.loop_config import LoopConfig
-from nmbc.runtime.protocols import (
-    Actuator,
-    AssistanceStage,
-    Clock,
-    EmgStage,
-    SampleSink,
-    SampleSource,
-    TorqueModel,
+
+from typing import Any
+
+from nmbc._lazy import exports
+
+_getattr, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".clock": ("MonotonicClock",),
+        ".faults": ("Fault", "FaultCause"),
+        ".guard": ("CommandGuard",),
+        ".loop": ("AuxInput", "RealtimeLoop"),
+        ".loop_config": ("LoopConfig",),
+        ".protocols": (
+            "Actuator",
+            "AssistanceStage",
+            "Clock",
+            "EmgStage",
+            "SampleSink",
+            "SampleSource",
+            "TorqueModel",
+        ),
+        ".recording": (
+            "RecordingWriter",
+            "export_recording",
+            "read_recording",
+        ),
+        ".report": ("LoopReport", "LoopStatus"),
+        ".safety": ("SafetyMonitor",),
+        ".safety_config": ("SafetyConfig", "load_safety_config"),
+        ".schedule": ("TickSchedule",),
+        ".session": ("Session",),
+        ".simulated": ("CallbackSink", "FeedSource", "SimulatedClock"),
+    },
 )
-from nmbc.runtime.recording import (
-    RecordingWriter,
-    export_recording,
-    read_recording,
-)
-from nmbc.runtime.report import LoopReport, LoopStatus
-from nmbc.runtime.safety import SafetyMonitor
-from nmbc.runtime.safety_config import SafetyConfig, load_safety_config
-from nmbc.runtime.schedule import TickSchedule
-from nmbc.runtime.session import Session
-from nmbc.runtime.simulated import CallbackSink, FeedSource, SimulatedClock
-
-__all__ = [
-    "Actuator",
-    "AssistanceStage",
-    "AuxInput",
-    "CallbackSink",
-    "Clock",
-    "CommandGuard",
-    "EmgStage",
-    "Fault",
-    "FaultCause",
-    "FeedSource",
-    "LoopConfig",
-    "LoopReport",
-    "LoopStatus",
-    "MonotonicClock",
-    "RealtimeLoop",
-    "RecordingWriter",
-    "SafetyConfig",
-    "SafetyMonitor",
-    "SampleSink",
-    "SampleSource",
-    "Session",
-    "SimulatedClock",
-    "TickSchedule",
-    "TorqueModel",
-    "export_recording",
-    "load_safety_config",
-    "read_recording",
-]
 
 
-def __getattr__(name: str) -> object:
-    # ``Assistance`` was AssistanceStage's name until issue 18 (deprecated).
+def __getattr__(name: str) -> Any:
+    # ``Assistance`` was AssistanceStage's name until issue 18 (deprecated: it collided with
+    # ``nmbc.control.Assistance``, one side's assistance).
     if name == "Assistance":
         from nmbc.runtime import protocols
 
         return protocols.__getattr__("Assistance")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return _getattr(name)
