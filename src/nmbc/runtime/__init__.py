@@ -15,7 +15,6 @@ trial as LSL streams), :mod:`~nmbc.runtime.align` (online vs offline comparison)
 imported only when a stream is opened.
 """
 
-
 from typing import Any
 
 from nmbc._lazy import exports

@@ -25,6 +25,7 @@ import numpy as np
 from nmbc.control.assistance import AssistanceFault
 from nmbc.errors import ConfigError
 from nmbc.runtime import _command as cmdk
+from nmbc.runtime import runner
 from nmbc.runtime.clock import MonotonicClock, set_timer_slack
 from nmbc.runtime.faults import FaultCause
 from nmbc.runtime.report import LoopReport
@@ -253,8 +254,8 @@ class CompiledCommandPath:
         if head - read > rows:
             log.error("command ring overrun: %d tick rows lost", head - read - rows)
             read = head - rows
-        rec_cmd = loop._rec.get("command")
-        rec_act = loop._rec.get("actuator")
+        rec_cmd = loop.recorded.get("command")
+        rec_act = loop.recorded.get("actuator")
         for k in range(read, head):
             row = ring[k % rows]
             t_pub = float(row[cmdk.R_TIME])
@@ -282,7 +283,7 @@ class CompiledCommandPath:
         prepare = getattr(clock, "prepare", None)
         if callable(prepare):
             prepare()
-        discarded = loop.start_inputs()
+        discarded = runner.start_inputs(loop)
         warm_inputs = list(loop.warm.inputs)
         queue = None
         if setup["has_model"]:
@@ -334,7 +335,7 @@ class CompiledCommandPath:
                 while i_[cmdk.I_DONE] == 0:
                     now = clock.now()
                     if not armed:
-                        armed = loop.arm_when_ready(now, start)
+                        armed = runner.arm_when_ready(loop, now, start)
                     if duration is not None and now - start >= duration:
                         loop.request_stop("duration")
                     if loop._stop_requested is not None and not stop_flagged:
@@ -379,7 +380,7 @@ class CompiledCommandPath:
                     self._counts(sched, i_)
                     loop.guard.command[:] = setup["cmd"]
                     if now >= next_status:
-                        loop.status = loop.status_now(now, start)
+                        loop.status = runner.status_now(loop, now, start)
                         next_status = now + cfg.status_interval_s
                     if inputs.done(clock.now()):
                         # Late: the next input tick at once, then on a grid from now.
@@ -408,7 +409,7 @@ class CompiledCommandPath:
                 loop.guard.set_command(setup["cmd"])
                 for write_back in setup["write_back"]:
                     write_back()
-                loop.status = loop.status_now(end, start)
+                loop.status = runner.status_now(loop, end, start)
         except BaseException:
             i_[cmdk.I_STOP] = 1
             if close:
@@ -430,4 +431,5 @@ class CompiledCommandPath:
             "lsl_push_errors": int(i_[cmdk.I_PUSH_ERRORS]),
             "model_compute_cpu": loop.model_cpu_stats.summary().to_dict(1e6, "us"),
         }
-        return loop.finish(start, end, float(f[cmdk.F_RAMP_DOWN]), discarded, extra, close=close)
+        ramp_down = float(f[cmdk.F_RAMP_DOWN])
+        return runner.finish(loop, start, end, ramp_down, discarded, extra, close_at_end=close)

@@ -36,12 +36,13 @@ from typing import Any
 import numpy as np
 
 from nmbc.errors import ConfigError
-from nmbc.runtime import _kernels
+from nmbc.runtime import _kernels, runner
 from nmbc.runtime.clock import MonotonicClock
 from nmbc.runtime.faults import Fault, FaultCause
 from nmbc.runtime.frames import FrameMatcher, ModelFrame
 from nmbc.runtime.guard import CommandGuard
-from nmbc.runtime.loop_config import LoopConfig
+from nmbc.runtime.loop_config import AuxInput, LoopConfig
+from nmbc.runtime.loop_recording import open_recording
 from nmbc.runtime.protocols import (
     Actuator,
     AssistanceStage,
@@ -63,30 +64,6 @@ from nmbc.runtime.warmup import WarmUp
 __all__ = ["AuxInput", "LoopConfig", "LoopReport", "LoopStatus", "RealtimeLoop"]
 
 log = logging.getLogger(__name__)
-
-#: Streams recorded by the input part of a tick (the rest belong to the command part).
-INPUT_STREAMS = ("emg", "angles", "excitations", "torque_biological")
-
-
-class AuxInput:
-    """A further input stream the loop pulls every tick and hands on, without feeding the model.
-
-    For what is measured beside EMG and angles (e.g. inverse-dynamics torques for an online
-    calibration): pulled in the input part of each tick, recorded as ``aux_<name>`` and given to
-    ``on_samples(values, timestamps, now)``. It is not safety-checked and never trips the
-    command: a silent auxiliary stream stops only its consumer. ``on_samples`` runs in the
-    loop's thread and must return quickly.
-    """
-
-    def __init__(
-        self,
-        source: SampleSource,
-        on_samples: Callable[[np.ndarray, np.ndarray, float], None],
-        units: str | Sequence[str] = "",
-    ) -> None:
-        self.source = source
-        self.on_samples = on_samples
-        self.units = units
 
 
 def _events_of(source: Any) -> list[Any]:
@@ -211,7 +188,7 @@ class RealtimeLoop:
         self._angle_events: list[Any] = _events_of(angle_source)
         self._rec: dict[str, StreamRecorder] = {}
         if recorder is not None:
-            self._open_recording(recorder)
+            self._rec = open_recording(recorder, self)
 
         self.frames = FrameMatcher(
             len(emg_names),
@@ -247,26 +224,7 @@ class RealtimeLoop:
         self._zero_target = np.zeros(len(self.dof_names))
         self.status: LoopStatus | None = None
         self.last_reset: tuple[float, bool, str] | None = None
-        self.warm = WarmUp(
-            (
-                self.emg_source,
-                self.angle_source,
-                self.emg_stage,
-                self.biological_sink,
-                self.safety,
-                *(r for k, r in self._rec.items() if k in INPUT_STREAMS),
-            ),
-            (
-                self.assistance,
-                self.actuator,
-                self.command_sink,
-                self.actuator_sink,
-                *(r for k, r in self._rec.items() if k not in INPUT_STREAMS),
-            ),
-            model,
-            (self._exc_for_model, self._ang_for_model, self.frames.nominal_dt),
-            self.guard,
-        )
+        self.warm = WarmUp.for_loop(self)
         self.compiled: Any = None
         if self.config.command_path == "compiled":
             from nmbc.runtime.compiled import CompiledCommandPath
@@ -296,57 +254,42 @@ class RealtimeLoop:
         """Frames estimated with an EMG sample older than their own time."""
         return self.frames.stale_frames
 
+    @property
+    def stop_reason(self) -> str | None:
+        """Why a stop was requested (``None``: not requested)."""
+        return self._stop_requested
+
+    @property
+    def biological(self) -> np.ndarray:
+        """The biological torque the command uses, per assisted DOF, N·m (the live array)."""
+        return self._biological
+
+    @property
+    def recorded(self) -> dict[str, StreamRecorder]:
+        """The recording's streams, by name (empty without a recorder)."""
+        return self._rec
+
+    @property
+    def zero_target(self) -> np.ndarray:
+        """A zero command (what the guard ramps to when stopping)."""
+        return self._zero_target
+
+    @property
+    def model_inputs(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The arrays the model is stepped on (excitations, angles) and its nominal step, s."""
+        return self._exc_for_model, self._ang_for_model, self.frames.nominal_dt
+
+    def forget_estimate(self) -> None:
+        """Drop the estimate kept for the command (made from samples dropped at the start)."""
+        if self._have_estimate:
+            self._have_estimate = False
+            self._biological[:] = 0.0
+
     # ------------------------------------------------------------------ setup
     def warm_up(self, inputs_only: bool = False) -> None:
         """Run each stage's code on scratch data, changing no state of the run (see
         :mod:`nmbc.runtime.warmup`); ``inputs_only``: the input part's stages only."""
         self.warm.run(inputs_only)
-
-    def _open_recording(self, recorder: RecordingWriter) -> None:
-        e, a = self.emg_source, self.angle_source
-        meta_e = {"source": e.name, **getattr(e, "recording_meta", {})}
-        meta_a = {"source": a.name, **getattr(a, "recording_meta", {})}
-        add = recorder.add_stream
-        self._rec["emg"] = add(
-            "emg", e.channel_names, kind="input", nominal_rate=e.nominal_rate, meta=meta_e
-        )
-        self._rec["angles"] = add(
-            "angles",
-            a.channel_names,
-            kind="input",
-            nominal_rate=a.nominal_rate,
-            units=["m" if c.endswith(("_tx", "_ty", "_tz")) else "rad" for c in a.channel_names],
-            meta=meta_a,
-        )
-        self._rec["excitations"] = add(
-            "excitations", self.emg_stage.channel_names, kind="output", nominal_rate=e.nominal_rate
-        )
-        self._rec["torque_biological"] = add(
-            "torque_biological",
-            self.model.dof_names,
-            kind="output",
-            units="N.m",
-            meta={"timestamp": "time stamp of the joint-angle frame estimated"},
-        )
-        self._rec["command"] = add(
-            "command",
-            self.dof_names,
-            kind="output",
-            nominal_rate=self.config.rate_hz,
-            units="N.m",
-            meta={"timestamp": "publication time"},
-        )
-        if self.actuator is not None:
-            self._rec["actuator"] = add(
-                "actuator", self.dof_names, kind="output", nominal_rate=self.config.rate_hz,
-                units="N.m",
-            )  # fmt: skip
-        for aux in self.aux_inputs:
-            s = aux.source
-            self._rec[f"aux_{s.name}"] = add(
-                f"aux_{s.name}", s.channel_names, kind="input", nominal_rate=s.nominal_rate,
-                units=aux.units, meta={"source": s.name, **getattr(s, "recording_meta", {})},
-            )  # fmt: skip
 
     def _on_fault(self, fault: Fault) -> None:
         if self.recorder is not None:
@@ -618,29 +561,6 @@ class RealtimeLoop:
             helper_threads=[t for t in helpers if t is not None],
         )
 
-    def status_now(self, now: float, start: float) -> LoopStatus:
-        """A snapshot for a live display."""
-        elapsed = now - start
-        lat = self.latency_stats
-        last = self.safety.faults[-1] if self.safety.faults else None
-        return LoopStatus(
-            elapsed_s=elapsed,
-            ticks=self.ticks,
-            rate_hz=self.ticks / elapsed if elapsed > 0 else math.nan,
-            missed=self.missed,
-            missed_fraction=self.schedule.missed_fraction,
-            latency_p50_ms=lat.percentile(50) * 1e3,
-            latency_p99_ms=lat.percentile(99) * 1e3,
-            model_p99_us=self.model_stats.percentile(99) * 1e6,
-            model_updates=self.model_updates,
-            tripped=self.safety.tripped,
-            n_faults=len(self.safety.faults),
-            last_fault="" if last is None else f"{last.cause}: {last.detail}",
-            command=tuple(float(c) for c in self.guard.command),
-            biological=tuple(float(b) for b in self._biological),
-            stopping=self._stop_requested is not None,
-        )
-
     def run(self, duration: float | None = None, *, close: bool = True) -> LoopReport:
         """Run until ``duration`` s have passed or a stop is requested; ramp down; report.
 
@@ -653,217 +573,9 @@ class RealtimeLoop:
         """
         if self.compiled is not None:
             return self.compiled.run(duration, close=close)
-        clock, cfg, period = self.clock, self.config, self.period
-        prepare = getattr(clock, "prepare", None)
-        if callable(prepare):
-            prepare()
-        ramp_limit = self.safety_config.limit_nm / self.safety_config.rate_limit_nm_s + 0.1
-        stop_time: float | None = None
-        ramp_down = 0.0
-        discarded = self.start_inputs()
-        try:
-            with self.running():
-                start = clock.now()
-                sched = self.schedule = TickSchedule(period, start)
-                if self.recorder is not None:
-                    self.recorder.event("start", start, rate_hz=cfg.rate_hz)
-                armed = False
-                next_status = start
-                next_gc = start + 1.0
-                warm = min(cfg.warm_up_s, 0.5 * period)
-                recorder = self.recorder
-                next_kick = start
-                spin_until = getattr(clock, "spin_until", clock.sleep_until)
-                while True:
-                    t_next = sched.deadline
-                    if warm > 0.0:
-                        # Wake early, warm the tick's code up, then spin (a sleep would let
-                        # the caches go cold again).
-                        clock.sleep_until(t_next - warm)
-                        if t_next - clock.now() > 0.25 * warm:
-                            self.warm.run()
-                        spin_until(t_next)
-                    else:
-                        clock.sleep_until(t_next)
-                    t_wake = clock.now()
-                    self.wake_stats.add(t_wake - t_next)
-                    if not armed:
-                        armed = self.arm_when_ready(t_wake, start)
-                    if duration is not None and t_wake - start >= duration:
-                        self.request_stop("duration")
-                    if self._stop_requested is not None and stop_time is None:
-                        stop_time = t_wake
-                        log.info("stopping (%s): ramping the command to zero", self._stop_requested)
-                    self.tick(t_wake)
-                    t_done = clock.now()
-                    self.tick_stats.add(t_done - t_wake)
-                    sched.done(t_done)
-                    if recorder is not None and t_done >= next_kick:
-                        # The writer gathers records (with the GIL) now, while this thread
-                        # sleeps, not in the middle of a tick.
-                        recorder.kick()
-                        next_kick = t_done + recorder.flush_interval
-                    if stop_time is not None and (
-                        self.guard.at_zero or t_done - stop_time > ramp_limit
-                    ):
-                        ramp_down = t_done - stop_time
-                        break
-                    if t_done >= next_status:
-                        self.status = self.status_now(t_done, start)
-                        next_status = t_done + cfg.status_interval_s
-                    elif (
-                        cfg.gc_freeze
-                        and t_done >= next_gc
-                        and sched.deadline - t_done > 0.5 * period
-                    ):
-                        gc.collect(0)  # young objects only, in idle time
-                        next_gc = t_done + 1.0
-                end = clock.now()
-                self.status = self.status_now(end, start)
-        except BaseException:
-            if close:
-                self.close()
-                if self.recorder is not None:
-                    self.recorder.close()
-            raise
-        if close:
-            self.close()
-        extra: dict[str, Any] = {}
-        if cfg.model_cpu_time:
-            extra["model_compute_cpu"] = self.model_cpu_stats.summary().to_dict(1e6, "us")
-        return self.finish(start, end, ramp_down, discarded, extra, close=close)
-
-    def finish(
-        self,
-        start: float,
-        end: float,
-        ramp_down: float,
-        discarded: int,
-        extra: dict[str, Any],
-        *,
-        close: bool,
-    ) -> LoopReport:
-        """The run's report, with the stop recorded (and the recording closed with it)."""
-        cfg = self.config
-        elapsed = max(end - start, 1e-12)
-        mode = (
-            "each joint-angle frame"
-            if cfg.model_rate_hz is None
-            else f"fixed {cfg.model_rate_hz:g} Hz"
-        )
-        report = LoopReport(
-            duration_s=elapsed,
-            ticks=self.ticks,
-            rate_hz=self.ticks / elapsed,
-            target_rate_hz=cfg.rate_hz,
-            missed_deadlines=self.missed,
-            missed_fraction=self.schedule.missed_fraction,
-            skipped_ticks=self.skipped,
-            tick=self.tick_stats.summary(),
-            model=self.model_stats.summary(),
-            latency=self.latency_stats.summary(),
-            wake_late=self.wake_stats.summary(),
-            model_updates=self.model_updates,
-            model_rate_hz=self.model_updates / elapsed,
-            model_mode=mode,
-            samples=self.safety.stream_counts(),
-            faults=tuple(self.safety.faults),
-            tripped_at_end=self.safety.tripped,
-            stopped_by=self._stop_requested or "end",
-            ramp_down_s=ramp_down,
-            resets=self.resets,
-            stale_emg_frames=self.stale_emg_frames,
-            discarded_at_start=discarded,
-            extra=extra,
-        )
-        if self.recorder is not None:
-            self.recorder.event("stop", end, reason=report.stopped_by)
-            if close:
-                self.recorder.close(summary=report.to_dict())
-        return report
-
-    def arm_when_ready(self, now: float, start: float) -> bool:
-        """Start the watchdog once every input has sent a sample (or after
-        ``startup_timeout_s``); returns whether it is armed."""
-        counts = self.safety.stream_counts()
-        if all(c["samples"] > 0 for c in counts.values()) or (
-            now - start >= self.config.startup_timeout_s
-        ):
-            self.safety.arm(now)
-            return True
-        return False
-
-    def start_inputs(self) -> int:
-        """Drop the backlog (``discard_backlog``) and restart the watchdog; returns the count."""
-        discarded = 0
-        if self.config.discard_backlog:
-            for src in (self.emg_source, self.angle_source, *(a.source for a in self.aux_inputs)):
-                for _ in range(10000):
-                    _, ts = src.pull()
-                    if ts.shape[0] == 0:
-                        break
-                    discarded += int(ts.shape[0])
-            # Frames already queued by ticks before the run, and an estimate made from them,
-            # are as old as the dropped samples: estimated now, they would be refused as stale.
-            discarded += self.frames.drop_waiting()
-            if self._have_estimate:
-                self._have_estimate = False
-                self._biological[:] = 0.0
-            if discarded:
-                log.info("dropped %d samples that arrived before the loop started", discarded)
-        # The gap left by dropped samples is not a loss in the streams; the watchdog counts
-        # from now.
-        self.safety.restart(self.clock.now(), forget_time_stamps=discarded > 0)
-        return discarded
-
-    def _linger(self) -> None:
-        """Keep publishing the command, ramping on to zero, then zeros, for ``linger_s`` (and
-        until it is zero) before the outlets close.
-
-        liblsl sends samples from a queue of its own: an outlet destroyed right after its last
-        push drops what is still queued, and subscribers were left with the ramp's last values
-        (−16, −23, −3.9 N·m) instead of zero. liblsl cannot say when its queue is empty; a
-        subscriber that is connected receives the zeros within milliseconds, and 200 ms of them
-        leave it far more than that. The samples are recorded as they are published.
-        """
-        sink = self.command_sink
-        if sink is None:
-            return
-        clock = self.clock
-        t_next = clock.now()
-        end = t_next + self.config.linger_s
-        # The guard reaches zero within limit / rate_limit (100 s at worst): wait no longer.
-        give_up = end + self.safety_config.limit_nm / self.safety_config.rate_limit_nm_s
-        rec = self._rec.get("command")
-        while True:
-            cmd = self.guard.step(self._zero_target, zero=True)
-            t_pub = clock.now()
-            try:
-                sink.push(cmd, t_pub)
-            except Exception:  # a broken outlet must not hide the report
-                log.exception("publishing the final zero command failed")
-                return
-            if rec is not None:
-                rec.append(t_pub, t_pub, cmd)
-            if (t_pub >= end and self.guard.at_zero) or t_pub >= give_up:
-                return
-            t_next += self.period
-            clock.sleep_until(t_next)
+        return runner.run_python(self, duration, close)
 
     def close(self) -> None:
-        """Publish zeros for ``linger_s`` (see :meth:`_linger`), then release every source
-        and sink (errors here are logged: they must not hide the report)."""
-        self._linger()
-        for obj in (
-            self.command_sink,
-            self.biological_sink,
-            self.actuator_sink,
-            self.emg_source,
-            self.angle_source,
-            *(a.source for a in self.aux_inputs),
-        ):
-            if obj is not None:
-                try:
-                    obj.close()
-                except Exception:  # pragma: no cover
-                    log.exception("closing %s failed", getattr(obj, "name", obj))
+        """Publish zeros for ``linger_s``, then release every source and sink
+        (:func:`nmbc.runtime.runner.close`)."""
+        runner.close(self)

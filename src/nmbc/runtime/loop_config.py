@@ -1,13 +1,18 @@
-"""Settings of the real-time loop (:class:`LoopConfig`): rates, timing strategy, command path."""
+"""Settings of the real-time loop (:class:`LoopConfig`: rates, timing strategy, command path) and
+its further inputs (:class:`AuxInput`)."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from nmbc.errors import ConfigError
+import numpy as np
 
-__all__ = ["LoopConfig"]
+from nmbc.errors import ConfigError
+from nmbc.runtime.protocols import SampleSource
+
+__all__ = ["AuxInput", "LoopConfig"]
 
 
 @dataclass(frozen=True)
@@ -126,3 +131,24 @@ class LoopConfig:
             raise ConfigError(f"compiled_spin_s must be >= 0, got {self.compiled_spin_s}")
         if not (math.isfinite(self.warm_up_s) and self.warm_up_s >= 0.0):
             raise ConfigError(f"warm_up_s must be a number >= 0, got {self.warm_up_s}")
+
+
+class AuxInput:
+    """A further input stream the loop pulls every tick and hands on, without feeding the model.
+
+    For what is measured beside EMG and angles (e.g. inverse-dynamics torques for an online
+    calibration): pulled in the input part of each tick, recorded as ``aux_<name>`` and given to
+    ``on_samples(values, timestamps, now)``. It is not safety-checked and never trips the
+    command: a silent auxiliary stream stops only its consumer. ``on_samples`` runs in the
+    loop's thread and must return quickly.
+    """
+
+    def __init__(
+        self,
+        source: SampleSource,
+        on_samples: Callable[[np.ndarray, np.ndarray, float], None],
+        units: str | Sequence[str] = "",
+    ) -> None:
+        self.source = source
+        self.on_samples = on_samples
+        self.units = units

@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from nmbc.runtime.guard import CommandGuard
+from nmbc.runtime.loop_recording import INPUT_STREAMS
 from nmbc.runtime.stats import DurationStats
+
+if TYPE_CHECKING:
+    from nmbc.runtime.loop import RealtimeLoop
 
 __all__ = ["WarmUp"]
 
@@ -75,6 +79,31 @@ class WarmUp:
         zero = np.zeros(guard.command.shape[0])
         self.commands.append(lambda: twin.step(zero))
         self.commands.append(lambda: stats.add(1e-5))
+
+    @classmethod
+    def for_loop(cls, loop: RealtimeLoop) -> WarmUp:
+        """The warm-up of a loop's stages, outlets and recorded streams."""
+        rec = loop.recorded
+        return cls(
+            (
+                loop.emg_source,
+                loop.angle_source,
+                loop.emg_stage,
+                loop.biological_sink,
+                loop.safety,
+                *(r for k, r in rec.items() if k in INPUT_STREAMS),
+            ),
+            (
+                loop.assistance,
+                loop.actuator,
+                loop.command_sink,
+                loop.actuator_sink,
+                *(r for k, r in rec.items() if k not in INPUT_STREAMS),
+            ),
+            loop.model,
+            loop.model_inputs,
+            loop.guard,
+        )
 
     def without_model(self) -> None:
         """Stop warming the model (the compiled command thread owns its buffers now)."""
