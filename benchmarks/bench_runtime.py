@@ -46,9 +46,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 from nmbc.io.trial import load_trial  # noqa: E402
 from nmbc.runtime import LoopConfig, MonotonicClock, RealtimeLoop, SafetyConfig  # noqa: E402
 from nmbc.runtime.clock import set_realtime_priority  # noqa: E402
-from nmbc.runtime.components import ComponentMissingError, PassThroughStage  # noqa: E402
 from nmbc.runtime.lsl import open_sink, open_source  # noqa: E402
 from nmbc.runtime.recording import RecordingWriter, read_recording  # noqa: E402
+from nmbc.runtime.stages import PassThroughStage  # noqa: E402
 from nmbc.runtime.stats import DurationStats  # noqa: E402
 
 WALK36 = (
@@ -81,18 +81,18 @@ def load_model():
     """(model, description, offline function or None)."""
     subject = subject_path()
     if subject:
-        from nmbc.runtime import components
+        from nmbc.runtime import stages
 
         try:
-            subj = components.load_subject(subject)
-            model = components.build_model(subj)
+            subj = stages.load_subject(subject)
+            model = stages.build_model(subj)
 
             def offline(trial):
-                return components.offline_estimate(subj, trial)
+                return stages.offline_estimate(subj, trial)
 
             name = os.environ.get("NMBC_BENCH_SUBJECT") or "CEINMS-RT calibrated walk36 subject"
             return model, f"EMG-driven model ({name})", offline
-        except ComponentMissingError as exc:
+        except ImportError as exc:  # an optional extra the model needs
             print(f"(real model unavailable: {exc})")
     from runtime.doubles import FirstOrderModel
 
@@ -159,12 +159,13 @@ def one_run(model, seconds: float, strategy: str, tmp: Path) -> dict:
     if strategy in ("fifo+act", "compiled"):
         # Built before the streams are opened, as nmbc run does (the controller design takes
         # seconds; samples would pile up meanwhile).
-        from nmbc.runtime import components
+        from nmbc.runtime import stages
+        from nmbc.runtime.actuator import build_actuator
 
-        assistance = components.build_assistance(
+        assistance = stages.build_assistance(
             dofs, support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
         )
-        extra = {"actuator": components.build_actuator(dofs, period=1e-3)}
+        extra = {"actuator": build_actuator(dofs, period=1e-3)}
     proc, emg_name, ang_name = start_replay(f"{WALK36}@0:{seconds + 4:g}", tag)
     try:
         emg = open_source(
@@ -441,9 +442,9 @@ def bench_online_vs_offline(seconds: float) -> None:
         if offline is None:  # the stand-in: the Python path
             run = run_replay(trial, model, Ratio(dofs, 0.3), Path(d))
         else:  # what nmbc run does: the compiled path, the model in the command thread
-            from nmbc.runtime import components
+            from nmbc.runtime import stages
 
-            assistance = components.build_assistance(
+            assistance = stages.build_assistance(
                 dofs, support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
             )
             run = run_replay(

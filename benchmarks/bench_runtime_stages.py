@@ -28,9 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_runtime as bench
 from nmbc.runtime import LoopConfig, MonotonicClock, RealtimeLoop, SafetyConfig
 from nmbc.runtime.clock import set_realtime_priority
-from nmbc.runtime.components import PassThroughStage
 from nmbc.runtime.lsl import open_sink, open_source
 from nmbc.runtime.recording import RecordingWriter
+from nmbc.runtime.stages import PassThroughStage
 
 
 class Timers:
@@ -85,12 +85,13 @@ def one_run(strategy: str, seconds: float, warm_up: bool) -> None:
     extra = {}
     assistance = bench.Ratio(dofs, 0.3)
     if strategy == "fifo+act":
-        from nmbc.runtime import components
+        from nmbc.runtime import stages
+        from nmbc.runtime.actuator import build_actuator
 
-        assistance = components.build_assistance(
+        assistance = stages.build_assistance(
             dofs, support_ratio=0.3, limit=40.0, rate_limit=1000.0, period=1e-3
         )
-        extra = {"actuator": components.build_actuator(dofs, period=1e-3)}
+        extra = {"actuator": build_actuator(dofs, period=1e-3)}
     proc, emg_name, ang_name = bench.start_replay(f"{bench.WALK36}@0:{seconds + 4:g}", tag)
     timers = Timers()
     try:
