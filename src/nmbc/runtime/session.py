@@ -13,8 +13,7 @@ the streams are opened, the safety limits the most restrictive of the file and t
         report = s.run(duration=60)
 
 The streams can also be given as objects (``sources=``, e.g. the simulated ones of
-:mod:`nmbc.runtime.simulated`), with a simulated ``clock=``: the virtual experiment runs the
-same loop that way.
+:mod:`nmbc.runtime.simulated`), with a simulated ``clock=`` (``tests/runtime/test_session.py``).
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
 """A simulated clock and simulated streams, to run the real loop without hardware or real time.
 
-The virtual experiment (``nmbc demo``) and tests run :class:`~nmbc.runtime.loop.RealtimeLoop`
-unchanged on these: :class:`SimulatedClock` jumps to each deadline instead of sleeping (and
-tells a callback, so a simulated world can produce the samples of that time), a
-:class:`FeedSource` delivers the samples fed to it once the clock reaches the time they become
-available, and a :class:`CallbackSink` hands every published sample to a function.
+Tests (and a :class:`~nmbc.runtime.Session` given ``sources=`` and ``clock=``) run
+:class:`~nmbc.runtime.loop.RealtimeLoop` unchanged on these: :class:`SimulatedClock` jumps to
+each deadline instead of sleeping (and tells a callback, so a simulated world can produce the
+samples of that time), a :class:`FeedSource` delivers the samples fed to it once the clock
+reaches the time they become available, and a :class:`CallbackSink` hands every published
+sample to a function.
 """
 
 from __future__ import annotations
