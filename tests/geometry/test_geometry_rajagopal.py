@@ -25,7 +25,7 @@ osim = pytest.importorskip("opensim")
 
 from geometry_models import EXPECTED_CROSSINGS, KINK_AT  # noqa: E402
 
-import nmbc.io.osim as osim_io  # noqa: E402
+import nmbc.io.osim.pose as osim_pose  # noqa: E402
 from nmbc.geometry import Geometry  # noqa: E402
 from nmbc.geometry.check import check_geometry  # noqa: E402
 from nmbc.geometry.fit import fit  # noqa: E402
@@ -95,7 +95,7 @@ def test_crossings_robust_when_the_assembler_moves_the_knee(rajagopal_like, monk
     # A model whose constraints only OpenSim's assembler can satisfy: every free coordinate is
     # a candidate and each clamped assembly moves the knee (at its limit) by ~1e-5 rad. The
     # spread tolerance, relative to the muscle's largest spread, is not fooled by that.
-    monkeypatch.setattr(osim_io, "_couplers", lambda model, state: None)
+    monkeypatch.setattr(osim_pose, "coupler_chain", lambda model, state: None)
     model, state = load_model(rajagopal_like)  # clamped, as the file says
     names = ["gaslat_r", "vasint_r", "soleus_r"]
     assert crossed_coordinates(model, state, names) == {n: EXPECTED_CROSSINGS[n] for n in names}
@@ -183,7 +183,7 @@ def test_nudge_inward_when_opensim_moves_a_range_end(rajagopal_like, monkeypatch
     # With clamps and OpenSim's assembler (how poses were set before, and still for models
     # with constraints other than couplers) the ankle's lower limit cannot be reached: the
     # fit nudges it inward and says so instead of aborting.
-    monkeypatch.setattr(osim_io, "_couplers", lambda model, state: None)
+    monkeypatch.setattr(osim_pose, "coupler_chain", lambda model, state: None)
     res = fit(
         rajagopal_like, ["soleus_r"], unclamp=False, tolerance=None, nodes=2,
         samples_per_interval=2, validation_poses=10,
