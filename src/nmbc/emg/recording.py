@@ -101,10 +101,10 @@ class EmgRecording:
             If the window reaches past the recording (as :meth:`nmbc.io.trial.Trial.window`:
             never a silently shorter window) or holds fewer than two samples.
         """
-        from nmbc.io.trial import _window_mask
+        from nmbc.io.window import window_mask
 
         try:
-            mask = _window_mask(self.time, start, end, file_time, "the recording")
+            mask = window_mask(self.time, start, end, file_time, "the recording")
         except DataError as exc:
             raise DataError(str(exc), self.source or None) from None
         return EmgRecording(

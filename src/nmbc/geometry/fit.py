@@ -225,12 +225,12 @@ def fit(
         Bad ``nodes``, ``ranges``, ``samples_per_interval`` or ``tolerance``.
     """
     from nmbc.io.osim import (
-        _motion_type,
-        _opensim,
         clamped_in_file,
         crossed_coordinates,
         free_coordinate_names,
+        import_opensim,
         load_model,
+        motion_type,
         moving_point_knots,
         path_switches,
     )
@@ -248,7 +248,7 @@ def fit(
         raise ConfigError(f"tolerance must be two positive numbers (m), got {tolerance!r}")
     if validation_poses < 10:
         raise ConfigError(f"validation_poses must be ≥ 10, got {validation_poses}")
-    osim = _opensim()
+    osim = import_opensim()
     path = Path(model_path)
     report("loading the model", 0, 1)
     model, state = load_model(path, unclamp=unclamp)
@@ -275,7 +275,7 @@ def fit(
     if ranges and ranges_in_degrees:
         ranges = {
             c: (math.radians(lo), math.radians(hi))
-            if _motion_type(cs.get(c)) == "rotational"
+            if motion_type(cs.get(c)) == "rotational"
             else (lo, hi)
             for c, (lo, hi) in ranges.items()
         }
@@ -305,7 +305,7 @@ def fit(
     # Ranges and interval widths.
     coord_ranges: dict[str, tuple[float, float]] = {}
     coord_nodes: dict[str, int] = {}
-    kinds = {c: _motion_type(cs.get(c)) for c in used}
+    kinds = {c: motion_type(cs.get(c)) for c in used}
     for c in used:
         h = cs.get(c)
         lo, hi = (ranges or {}).get(c, (h.getRangeMin(), h.getRangeMax()))

@@ -467,9 +467,9 @@ class GroupFit:
 
     def _diagnose(self, k: int, pose: np.ndarray, j: int) -> str:
         """Why OpenSim's length is hard to fit near ``pose`` along axis ``j``, in words."""
-        from nmbc.io.osim import _opensim
+        from nmbc.io.osim import import_opensim
 
-        osim = _opensim()
+        osim = import_opensim()
         state = self.state
         handle = self.handles[k]
         gp = osim.GeometryPath.safeDownCast(handle.getPath())

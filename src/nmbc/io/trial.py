@@ -1,4 +1,4 @@
-"""Trials: EMG, joint angles and (optionally) joint torques on one time base.
+"""Loading trials: EMG, joint angles and (optionally) joint torques on one time base.
 
 A trial comes from a folder in the layout of the CEINMS-RT example data (``emgFilt.sto``,
 ``ik.sto``, ``id.sto``, optionally ``XLD.mot`` ground reaction forces), from explicit paths
@@ -20,21 +20,20 @@ that makes envelopes.
 Windows
 -------
 ``PATH@START:END`` (seconds from the trial's first frame) or ``PATH@t=START:END`` (seconds in the
-files' own time), half-open ``[START, END)`` so that ``@0:40`` and ``@40:61`` never share a
-frame; either bound may be empty (see :func:`parse_trial_spec`). A window that reaches past the
-data (its END more than one frame step or :data:`WINDOW_SLACK_S` after the last frame, or, in
-file time, its START before the first) is an error naming the trial, its span and its
-duration, never a silently shorter window.
+files' own time), half-open; a window past the data is an error (:mod:`nmbc.io.window`).
+
+The types live in :mod:`nmbc.io.signals` (:class:`Signals`, :class:`Trial`) and
+:mod:`nmbc.io.window` (:class:`TrialSpec`, :func:`parse_trial_spec`); this module, which reads
+files into them, re-exports them.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import re
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -44,9 +43,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from nmbc.errors import ConfigError, DataError
 from nmbc.io.plausibility import check_trial, check_trial_tables
+from nmbc.io.signals import Signals, Trial
 from nmbc.io.sto import Table, is_speed_label, read_table
+from nmbc.io.window import WINDOW_SLACK_S, TrialSpec, parse_bounds, parse_trial_spec
 
 __all__ = [
+    "ANGLE_FILES",
+    "EMG_FILES",
+    "GRF_FILES",
+    "TORQUE_FILES",
+    "WINDOW_SLACK_S",
     "Signals",
     "Trial",
     "TrialFile",
@@ -58,9 +64,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: A window's END may pass the last frame by one frame step or this much (s), whichever is more:
-#: ``walk36@40:61`` for a trial whose last frame is at 60.96 s; anything further is an error.
-WINDOW_SLACK_S = 0.1
 #: Share of a stream's power above the frames' Nyquist frequency that is logged as aliasing
 #: when the stream is read at the angle frames.
 ALIAS_SHARE = 0.01
@@ -69,268 +72,6 @@ EMG_FILES = ("emgFilt.sto", "emg.sto", "emg.mot")
 ANGLE_FILES = ("ik.sto", "ik.mot", "IK.mot")
 TORQUE_FILES = ("id.sto", "id.mot", "ID.sto")
 GRF_FILES = ("XLD.mot", "grf.mot", "GRF.mot")
-
-
-@dataclass(frozen=True)
-class Signals:
-    """Named signals sampled on a trial's time base.
-
-    Attributes
-    ----------
-    names
-        One name per column (EMG channel, coordinate or degree of freedom).
-    values
-        Shape ``(n_frames, len(names))``, SI units (rad, N·m, N).
-    source
-        The file they came from.
-    """
-
-    names: tuple[str, ...]
-    values: np.ndarray
-    source: str = ""
-
-    def index(self, name: str) -> int:
-        """Column of ``name``; raises :class:`DataError` naming the source file if absent."""
-        try:
-            return self.names.index(name)
-        except ValueError:
-            raise DataError(
-                f"required column is missing (available: {', '.join(self.names)})",
-                self.source or None,
-                column=name,
-            ) from None
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.values[:, self.index(name)]
-
-    def __contains__(self, name: object) -> bool:
-        return name in self.names
-
-    def select(self, names: Sequence[str]) -> np.ndarray:
-        """Columns in the given order, shape ``(n_frames, len(names))``."""
-        return self.values[:, [self.index(n) for n in names]]
-
-    def _take(self, mask: np.ndarray) -> Signals:
-        return replace(self, values=self.values[mask])
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """A trial path with an optional time window.
-
-    Attributes
-    ----------
-    path
-        Trial folder or trial TOML.
-    start, end
-        Window bounds in s (``None``: open).
-    file_time
-        Bounds in the files' own time (``PATH@t=START:END``) instead of seconds from the
-        trial's first frame.
-    """
-
-    path: Path
-    start: float | None = None
-    end: float | None = None
-    file_time: bool = False
-
-    @property
-    def windowed(self) -> bool:
-        """Whether a bound is given."""
-        return self.start is not None or self.end is not None
-
-    def __str__(self) -> str:
-        if not self.windowed:
-            return str(self.path)
-        return f"{self.path}@{_window_text(self.start, self.end, self.file_time)}"
-
-
-def _window_text(start: float | None, end: float | None, file_time: bool) -> str:
-    s = "" if start is None else f"{start:g}"
-    e = "" if end is None else f"{end:g}"
-    return f"{'t=' if file_time else ''}{s}:{e}"
-
-
-_SPEC = re.compile(r"^(?P<path>.+?)@(?P<t>t=)?(?P<start>[^:@=]*):(?P<end>[^:@=]*)$")
-
-
-def parse_trial_spec(spec: str | PathLike[str]) -> TrialSpec:
-    """Parse ``PATH``, ``PATH@START:END`` or ``PATH@t=START:END`` (either bound may be empty).
-
-    ``START:END`` count from the trial's first frame (≥ 0); ``t=START:END`` are times in the
-    files' own time base (any finite value).
-
-    Raises
-    ------
-    DataError
-        If a bound is not a number or ``START >= END``.
-    """
-    text = str(spec)
-    m = _SPEC.match(text)
-    if not m:
-        return TrialSpec(Path(text))
-    file_time = m["t"] is not None
-    start, end = _bounds(m["start"], m["end"], file_time, text)
-    return TrialSpec(Path(m["path"]), start, end, file_time)
-
-
-def _bounds(a: str, b: str, file_time: bool, text: str) -> tuple[float | None, float | None]:
-    form = "PATH@t=START:END" if file_time else "PATH@START:END"
-
-    def num(s: str, what: str) -> float | None:
-        s = s.strip()
-        if not s:
-            return None
-        try:
-            v = float(s)
-        except ValueError:
-            raise DataError(
-                f"trial window {what} '{s}' is not a number (use {form}, in seconds)"
-            ) from None
-        if not np.isfinite(v) or (v < 0 and not file_time):
-            need = "a finite number" if file_time else "a finite number ≥ 0"
-            raise DataError(f"trial window {what} must be {need}, got {s}")
-        return v
-
-    start, end = num(a, "start"), num(b, "end")
-    if start is not None and end is not None and start >= end:
-        raise DataError(f"trial window '{text}': start {start:g} s must be before end {end:g} s")
-    return start, end
-
-
-@dataclass(frozen=True)
-class Trial:
-    """EMG, joint angles and optional joint torques and ground reaction forces, aligned in time.
-
-    Attributes
-    ----------
-    name
-        Short name (folder name by default).
-    time
-        Frame times in s, shape ``(n_frames,)``.
-    emg
-        EMG envelopes or excitations per channel (dimensionless).
-    angles
-        Joint angles in rad (translations in m), named by OpenSim coordinate.
-    torques
-        Inverse-dynamics generalised forces in N·m (or N), named by coordinate
-        (``ankle_angle_r_moment`` on disk becomes ``ankle_angle_r``), or ``None``.
-    grf
-        Ground reaction forces in N (``ground_force_vy``...), or ``None``.
-    sources
-        Which file each part came from.
-    """
-
-    name: str
-    time: np.ndarray
-    emg: Signals
-    angles: Signals
-    torques: Signals | None = None
-    grf: Signals | None = None
-    sources: dict[str, str] = field(default_factory=dict)
-
-    @property
-    def n_frames(self) -> int:
-        """Number of frames."""
-        return int(self.time.shape[0])
-
-    @property
-    def rate(self) -> float:
-        """Frame rate in Hz (median step)."""
-        return float(1.0 / np.median(np.diff(self.time))) if self.n_frames > 1 else float("nan")
-
-    @property
-    def duration(self) -> float:
-        """First to last frame, in s."""
-        return float(self.time[-1] - self.time[0]) if self.n_frames > 1 else 0.0
-
-    def window(
-        self,
-        start: float | None = None,
-        end: float | None = None,
-        *,
-        file_time: bool = False,
-        strict: bool = False,
-    ) -> Trial:
-        """Frames with ``start <= t - t0 < end``: ``t0`` the first frame, or 0 with
-        ``file_time`` (bounds in the files' own time).
-
-        ``strict`` (what a window given as ``PATH@START:END`` gets from :func:`load_trial`):
-        a window reaching past the data is an error. Without it an END past the data means
-        "to the end" (``trial.window(0.5, math.inf)``), logged at INFO level.
-
-        Raises
-        ------
-        DataError
-            If the window holds fewer than two frames, or, with ``strict``, reaches past the
-            data (END more than one frame step or :data:`WINDOW_SLACK_S` after the last
-            frame; START after it or, in file time, before the first frame). The message
-            names the trial, its span and its duration.
-        """
-        mask = _window_mask(self.time, start, end, file_time, f"trial '{self.name}'", strict=strict)
-        return replace(
-            self,
-            name=f"{self.name}@{_window_text(start, end, file_time)}",
-            time=self.time[mask],
-            emg=self.emg._take(mask),
-            angles=self.angles._take(mask),
-            torques=None if self.torques is None else self.torques._take(mask),
-            grf=None if self.grf is None else self.grf._take(mask),
-        )
-
-
-def _window_mask(
-    time: np.ndarray,
-    start: float | None,
-    end: float | None,
-    file_time: bool,
-    what: str,
-    *,
-    strict: bool = True,
-) -> np.ndarray:
-    """Frames of ``[start, end)`` (from the first frame, or in file time); errors name ``what``.
-
-    ``strict``: a window past the data is an error (else it is cut to the data, logged).
-    """
-    n = time.shape[0]
-    t0 = 0.0 if file_time else float(time[0])
-    rel = time - t0
-    first, last = float(rel[0]), float(rel[-1])
-    step = float(np.median(np.diff(time))) if n > 1 else 0.0
-    duration = float(time[-1] - time[0]) if n > 1 else 0.0
-    where = "in file time" if file_time else "from the first frame"
-    span = (
-        f"{what} spans {first:g}–{last:g} s {where} (lasts {duration:.3f} s"
-        + ("" if file_time else f", file time {time[0]:g}–{time[-1]:g} s")
-        + ")"
-    )
-    window = _window_text(start, end, file_time)
-    slack = max(step, WINDOW_SLACK_S)
-    past = []
-    if end is not None and end > last + slack + 1e-9:
-        past.append(
-            f"time window {window} ends at {end:g} s, past the data: {span}; "
-            "give an END within it or leave it open (START:)"
-        )
-    if file_time and start is not None and start < first - slack - 1e-9:
-        past.append(
-            f"time window {window} starts at {start:g} s, before the data: {span}; "
-            "give a START within it or leave it open (:END)"
-        )
-    if past and strict:
-        raise DataError(past[0])
-    if start is not None and start > last:
-        raise DataError(f"time window {window} starts at {start:g} s, after the data: {span}")
-    for msg in past:
-        log.info("%s (cut to the data)", msg)
-    mask = np.ones(n, dtype=bool)
-    if start is not None:
-        mask &= rel >= start - 1e-9
-    if end is not None:
-        mask &= rel < end - 1e-9
-    if mask.sum() < 2:
-        raise DataError(f"time window {window} holds {int(mask.sum())} frames: {span}")
-    return mask
 
 
 def _find(folder: Path, candidates: Sequence[str], what: str, required: bool) -> Path | None:
@@ -474,7 +215,7 @@ def read_trial_file(path: str | PathLike[str]) -> TrialFile:
         if not sep:
             raise ConfigError(f'{p}: window: use "START:END" or "t=START:END", got {tf.window!r}')
         try:
-            _bounds(a, b, file_time, tf.window)
+            parse_bounds(a, b, file_time, tf.window)
         except DataError as exc:
             raise ConfigError(f"{p}: window: {exc}") from None
     return tf
@@ -486,7 +227,7 @@ def _spec_of_file(tf: TrialFile, source: Path) -> TrialSpec:
     text = tf.window.strip()
     file_time = text.startswith("t=")
     a, _, b = text[2:].partition(":") if file_time else text.partition(":")
-    start, end = _bounds(a, b, file_time, text)
+    start, end = parse_bounds(a, b, file_time, text)
     return TrialSpec(source, start, end, file_time)
 
 
