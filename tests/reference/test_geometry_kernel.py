@@ -147,3 +147,34 @@ def test_random_geometries_property(seed: int, dims: list[int]) -> None:
     np.testing.assert_allclose(out.lengths, lengths, atol=ATOL)
     np.testing.assert_allclose(out.moment_arms, arms, atol=ATOL * 100)
     np.testing.assert_array_equal(out.out_of_range, oor)
+
+
+def _one_interval_geometry(rng: np.random.Generator, n_axes: int) -> Geometry:
+    names = [f"q{i}" for i in range(n_axes)]
+    axes = tuple(SplineAxis(n, (-0.5, 0.5), (1,)) for n in names)
+    coef = 0.3 + 0.05 * rng.standard_normal((4,) * n_axes)
+    coords = tuple(CoordinateRange(n, -0.5, 0.5) for n in names)
+    return Geometry((MuscleSpline("m", axes, coef),), coords, ModelFile(name="wide", file="none"))
+
+
+def test_most_coordinates_a_muscle_may_cross_match_naive() -> None:
+    # The kernel's scratch is sized by the muscle's own axis count: the largest allowed agrees.
+    from nmbc.geometry.geometry import MAX_COORDINATES
+
+    rng = np.random.default_rng(8)
+    geo = _one_interval_geometry(rng, MAX_COORDINATES)
+    q = rng.uniform(-0.6, 0.6, (4, MAX_COORDINATES))
+    out = geo.evaluate(q)
+    lengths, arms, oor = naive_evaluate(geo, q)
+    np.testing.assert_allclose(out.lengths, lengths, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(out.moment_arms, arms, rtol=0, atol=ATOL * 100)
+    np.testing.assert_array_equal(out.out_of_range, oor)
+
+
+def test_a_muscle_over_too_many_coordinates_is_refused_by_name() -> None:
+    from nmbc.errors import DataError
+    from nmbc.geometry.geometry import MAX_COORDINATES
+
+    with pytest.raises(DataError, match=f"muscle 'm': at most {MAX_COORDINATES} coordinates"):
+        geo = _one_interval_geometry(np.random.default_rng(9), MAX_COORDINATES + 1)
+        geo.evaluate(np.zeros((1, MAX_COORDINATES + 1)))

@@ -8,7 +8,7 @@ Kernel API (callable from other ``@jit`` code, e.g. the model's streaming step):
 The packed arrays come from :meth:`nmbc.geometry.Geometry.packed` (:class:`PackedGeometry`):
 
 ``muscles`` int64 ``(n_muscles, 3)``
-    Per muscle: first row of its axes in ``axes``, number of axes ``D`` (≤ ``MAX_DIMS``), offset
+    Per muscle: first row of its axes in ``axes``, number of axes ``D``, offset
     of its coefficient block in ``coefs``.
 ``axes`` int64 ``(n_axes, 5)``
     Per axis: coordinate index into ``q`` (column of ``moment_arms_out``), first row of its
@@ -36,9 +36,8 @@ import numpy as np
 
 from nmbc._numba import jit
 
-__all__ = ["MAX_DIMS", "evaluate_pose"]
+__all__ = ["evaluate_pose"]
 
-MAX_DIMS = 8
 _SIXTH = 1.0 / 6.0
 
 
@@ -97,11 +96,11 @@ def _eval_generic(k, q, muscles, axes, seg_f, seg_i, coefs, lengths_out, ma_out)
     a0 = muscles[k, 0]
     nd = muscles[k, 1]
     c0 = muscles[k, 2]
-    w = np.empty((MAX_DIMS, 4))
-    dw = np.empty((MAX_DIMS, 4))
-    first = np.empty(MAX_DIMS, dtype=np.int64)
-    digit = np.empty(MAX_DIMS, dtype=np.int64)
-    grad = np.zeros(MAX_DIMS)
+    w = np.empty((nd, 4))
+    dw = np.empty((nd, 4))
+    first = np.empty(nd, dtype=np.int64)
+    digit = np.empty(nd, dtype=np.int64)
+    grad = np.zeros(nd)
     flagged = False
     for d in range(nd):
         row = a0 + d

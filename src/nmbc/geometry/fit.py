@@ -44,7 +44,7 @@ import numpy as np
 from nmbc import __version__
 from nmbc.errors import ConfigError, DataError
 from nmbc.geometry.file import ModelFile
-from nmbc.geometry.geometry import CoordinateRange, Geometry, MuscleValidation
+from nmbc.geometry.geometry import MAX_COORDINATES, CoordinateRange, Geometry, MuscleValidation
 from nmbc.geometry.refine import GroupFit, Progress, ToleranceMiss, no_progress
 from nmbc.geometry.spline import MuscleSpline
 
@@ -292,8 +292,11 @@ def fit(
                 f"{', '.join(crossing[m]) or 'nothing'})",
                 path,
             )
-        if len(cr) > 8:
-            raise DataError(f"muscle '{m}' crosses {len(cr)} coordinates; at most 8 are supported")
+        if len(cr) > MAX_COORDINATES:
+            raise DataError(
+                f"muscle '{m}' crosses {len(cr)} coordinates; at most {MAX_COORDINATES} are "
+                "supported"
+            )
         per_muscle[m] = cr
     used = [c for c in free if any(c in v for v in per_muscle.values())]
     unused_ranges = set(ranges or {}) - set(used)

@@ -24,9 +24,19 @@ from nmbc.geometry.file import (
 )
 from nmbc.geometry.spline import MuscleSpline, SplineAxis
 
-__all__ = ["CoordinateRange", "Geometry", "GeometryOutput", "MuscleValidation", "PackedGeometry"]
+__all__ = [
+    "MAX_COORDINATES",
+    "CoordinateRange",
+    "Geometry",
+    "GeometryOutput",
+    "MuscleValidation",
+    "PackedGeometry",
+]
 
 log = logging.getLogger(__name__)
+
+#: The most coordinates one muscle's spline may cross: an evaluation sums 4^D coefficients.
+MAX_COORDINATES = 8
 
 
 class PackedGeometry(NamedTuple):
@@ -214,8 +224,8 @@ class Geometry:
         muscles, axes, seg_f, seg_i, coefs = [], [], [], [], []
         c_off = 0
         for s in self.splines:
-            if len(s.axes) > _kernels.MAX_DIMS:
-                raise DataError(f"muscle '{s.name}': at most {_kernels.MAX_DIMS} coordinates")
+            if len(s.axes) > MAX_COORDINATES:
+                raise DataError(f"muscle '{s.name}': at most {MAX_COORDINATES} coordinates")
             muscles.append((len(axes), len(s.axes), c_off))
             shape = s.coefficients.shape
             strides = [int(np.prod(shape[d + 1 :])) for d in range(len(shape))]
