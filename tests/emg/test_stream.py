@@ -165,3 +165,22 @@ def test_envelope_stream_passes_through() -> None:
     np.testing.assert_array_equal(stream.process(env), env)
     stream = EmgProcessor(EmgSettings(input="envelope"), PEAKS).stream(NAMES, 100.0)
     np.testing.assert_array_equal(stream.process(env), env / np.array(list(PEAKS.values())))
+
+
+def test_chain_options_by_name() -> None:
+    # Callers name the switches; a misspelt one is refused, naming it and the valid names.
+    with pytest.raises(KeyError, match=r"'clipping'.*clip"):
+        kern.chain_options(clipping=1)
+    # Normalise and clip only (an envelope passing through): peaks divide, values cap at one.
+    ip = kern.chain_options(normalise=1, clip=1)
+    x = np.array([2.0, 0.5, 1.0])
+    peaks = np.array([1.0, 1.0, 0.5])
+    out, above = np.empty(3), np.empty(3, dtype=np.uint8)
+    sos = np.zeros((1, 6))
+    n = kern._chain_sample(
+        x, sos, sos, peaks, ip, np.zeros(3), np.zeros(3), np.zeros(2, dtype=np.int64),
+        np.zeros((1, 2, 3)), np.zeros((1, 2, 3)), out, above,
+    )  # fmt: skip
+    np.testing.assert_array_equal(out, [1.0, 0.5, 1.0])
+    np.testing.assert_array_equal(above, [1, 0, 1])
+    assert n == 2

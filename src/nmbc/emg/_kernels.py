@@ -9,10 +9,13 @@ can be seeded from ``scipy.signal.sosfilt_zi`` and the output agrees with ``scip
 
 Chain parameters (``iparams``, int64)
 -------------------------------------
-``iparams[0]`` use band-pass, ``[1]`` rectify, ``[2]`` use low-pass, ``[3]`` floor negative values
-at zero, ``[4]`` normalise (divide by ``peaks``), ``[5]`` clip normalised values above one,
-``[6]`` offset mode (0 none, 1 running mean over the first ``iparams[7]`` samples then frozen,
-2 fixed ``offset``), ``[7]`` offset window in samples.
+Made by :func:`chain_options` from named values: ``band`` use band-pass, ``rectify``, ``low`` use
+low-pass, ``floor`` floor negative values at zero, ``normalise`` divide by ``peaks``, ``clip``
+clip normalised values above one (each 0 or 1), ``offset_mode`` (0 none, 1 running mean over the
+first ``offset_window`` samples then frozen, 2 fixed ``offset``), ``offset_window`` in samples.
+The positions are private to this file (:data:`CHAIN_OPTIONS` names them in order): callers pass
+names, never offsets. (A numpy record would carry the names into the kernel, but numba types a
+structured array at every call from Python, doubling the cost of a one-sample step.)
 
 State
 -----
@@ -28,25 +31,42 @@ import numpy as np
 from nmbc._numba import jit
 
 __all__ = [
-    "IP_BAND",
-    "IP_CLIP",
-    "IP_FLOOR",
-    "IP_LOW",
-    "IP_NORMALISE",
-    "IP_OFFSET_MODE",
-    "IP_OFFSET_WINDOW",
-    "IP_RECTIFY",
-    "N_IPARAMS",
+    "CHAIN_OPTIONS",
     "_chain_block",
     "_chain_sample",
     "_sosfilt_block",
     "_sosfilt_sample",
+    "chain_options",
 ]
 
-IP_BAND, IP_RECTIFY, IP_LOW, IP_FLOOR, IP_NORMALISE, IP_CLIP, IP_OFFSET_MODE, IP_OFFSET_WINDOW = (
-    range(8)
+#: The names of the chain parameters, in their order in ``iparams``.
+CHAIN_OPTIONS = (
+    "band",
+    "rectify",
+    "low",
+    "floor",
+    "normalise",
+    "clip",
+    "offset_mode",
+    "offset_window",
 )
-N_IPARAMS = 8
+_BAND, _RECTIFY, _LOW, _FLOOR, _NORMALISE, _CLIP, _OFFSET_MODE, _OFFSET_WINDOW = range(8)
+
+
+def chain_options(**values: int) -> np.ndarray:
+    """The ``iparams`` array of the chain kernels from named values (those not given: 0).
+
+    Raises
+    ------
+    KeyError
+        Naming a parameter that is not in :data:`CHAIN_OPTIONS`.
+    """
+    out = np.zeros(len(CHAIN_OPTIONS), dtype=np.int64)
+    for name, value in values.items():
+        if name not in CHAIN_OPTIONS:
+            raise KeyError(f"no chain option {name!r} (options: {', '.join(CHAIN_OPTIONS)})")
+        out[CHAIN_OPTIONS.index(name)] = value
+    return out
 
 
 @jit
@@ -115,7 +135,7 @@ def _chain_sample(
     peaks
         MVC peaks, shape ``(n_channels,)`` (used when normalising).
     iparams
-        Switches, see the module docstring.
+        Switches, from :func:`chain_options` (see the module docstring).
     offset, offset_sum, counter, zi_band, zi_low
         State, updated in place.
     out
@@ -136,8 +156,8 @@ def _chain_sample(
         if not np.isfinite(x[c]):
             return -1
     n_seen = counter[0]
-    mode = iparams[IP_OFFSET_MODE]
-    estimating = mode == 1 and n_seen < iparams[IP_OFFSET_WINDOW]
+    mode = iparams[_OFFSET_MODE]
+    estimating = mode == 1 and n_seen < iparams[_OFFSET_WINDOW]
     n_above = 0
     for c in range(x.shape[0]):
         v = x[c]
@@ -146,21 +166,21 @@ def _chain_sample(
             offset[c] = offset_sum[c] / (n_seen + 1)
         if mode != 0:
             v = v - offset[c]
-        if iparams[IP_BAND] != 0:
+        if iparams[_BAND] != 0:
             v = _sos_channel(band_sos, zi_band, c, v)
-        if iparams[IP_RECTIFY] != 0:
+        if iparams[_RECTIFY] != 0:
             v = abs(v)
-        if iparams[IP_LOW] != 0:
+        if iparams[_LOW] != 0:
             v = _sos_channel(low_sos, zi_low, c, v)
-        if iparams[IP_FLOOR] != 0 and v < 0.0:
+        if iparams[_FLOOR] != 0 and v < 0.0:
             v = 0.0
         flag = 0
-        if iparams[IP_NORMALISE] != 0:
+        if iparams[_NORMALISE] != 0:
             v = v / peaks[c]
             if v > 1.0:
                 flag = 1
                 n_above += 1
-                if iparams[IP_CLIP] != 0:
+                if iparams[_CLIP] != 0:
                     v = 1.0
         out[c] = v
         above[c] = flag

@@ -138,16 +138,16 @@ class EmgResult:
 def _iparams(design: ChainDesign, normalise: bool, clip: bool, offset_mode: int) -> np.ndarray:
     s = design.settings
     raw = s.input == "raw"
-    ip = np.zeros(K.N_IPARAMS, dtype=np.int64)
-    ip[K.IP_BAND] = int(raw and design.band_sos is not None)
-    ip[K.IP_RECTIFY] = int(raw and s.rectify)
-    ip[K.IP_LOW] = int(raw and design.lowpass_sos is not None)
-    ip[K.IP_FLOOR] = int(raw and s.floor_zero)
-    ip[K.IP_NORMALISE] = int(normalise)
-    ip[K.IP_CLIP] = int(clip)
-    ip[K.IP_OFFSET_MODE] = offset_mode if raw else 0
-    ip[K.IP_OFFSET_WINDOW] = design.offset_window_n
-    return ip
+    return K.chain_options(
+        band=int(raw and design.band_sos is not None),
+        rectify=int(raw and s.rectify),
+        low=int(raw and design.lowpass_sos is not None),
+        floor=int(raw and s.floor_zero),
+        normalise=int(normalise),
+        clip=int(clip),
+        offset_mode=offset_mode if raw else 0,
+        offset_window=design.offset_window_n,
+    )
 
 
 class EmgStream:
