@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nmbc._records import check_fields, field_error, param
 from nmbc.analysis.gait import GaitCycles, cycles_from_events, knee_events, resample_cycles
 from nmbc.analysis.recording import Recording, Segment
 from nmbc.errors import ConfigError, DataError
@@ -54,15 +55,39 @@ SIDES = ("r", "l")
 
 @dataclass(frozen=True)
 class GaitOptions:
-    """Settings of the knee-angle segmentation (see :func:`nmbc.analysis.gait.knee_events`)."""
+    """Settings of the knee-angle segmentation (see :func:`nmbc.analysis.gait.knee_events`).
 
-    flexion: str = "negative"
-    min_prominence_deg: float = 20.0
-    relative_prominence: float = 0.5
-    min_stride_s: float = 0.5
-    max_stride_s: float = 3.0
-    max_relative_deviation: float = 0.4
-    n_points: int = 101
+    Attributes
+    ----------
+    flexion
+        Sign of knee flexion in the model: ``"negative"`` (gait2392) or ``"positive"``.
+    min_prominence_deg, relative_prominence
+        Swing flexion peaks: least prominence (deg), and least share of the median one.
+    min_stride_s, max_stride_s
+        Strides kept (s).
+    max_relative_deviation
+        Largest deviation of a stride from the median stride, as a fraction of it.
+    n_points
+        Points of a resampled cycle, 0–100 %.
+
+    Raises
+    ------
+    ConfigError
+        On construction, naming the setting out of its range.
+    """
+
+    flexion: str = param("negative", choices=("negative", "positive"))
+    min_prominence_deg: float = param(20.0, gt=0.0)
+    relative_prominence: float = param(0.5, ge=0.0, lt=1.0)
+    min_stride_s: float = param(0.5, gt=0.0)
+    max_stride_s: float = param(3.0, gt=0.0)
+    max_relative_deviation: float = param(0.4, gt=0.0)
+    n_points: int = param(101, ge=2, integer=True)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.max_stride_s <= self.min_stride_s:
+            raise field_error(self, "max_stride_s", f"must be > min_stride_s ({self.min_stride_s})")
 
 
 @dataclass(frozen=True)

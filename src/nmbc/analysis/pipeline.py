@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nmbc._records import check_fields, field_error, param
 from nmbc.analysis.metrics import CycleData, GaitOptions, cycle_data
 from nmbc.analysis.recording import Recording
 from nmbc.analysis.stats import (
@@ -56,7 +57,7 @@ from nmbc.analysis.stats import (
     mixed_model_test,
     percent_change,
 )
-from nmbc.errors import ConfigError, DataError, MissingExtraError
+from nmbc.errors import DataError, MissingExtraError
 
 __all__ = [
     "ALL",
@@ -91,12 +92,22 @@ class AnalysisOptions:
         Family-wise significance level before the Bonferroni correction.
     alpha_assumptions
         Level of the Shapiro–Wilk and Levene tests.
+
+    Raises
+    ------
+    ConfigError
+        On construction, naming the setting out of its range.
     """
 
     gait: GaitOptions = field(default_factory=GaitOptions)
-    outlier_k: float = 3.0
-    alpha: float = 0.05
-    alpha_assumptions: float = 0.05
+    outlier_k: float = param(3.0, gt=0.0)
+    alpha: float = param(0.05, gt=0.0, lt=1.0)
+    alpha_assumptions: float = param(0.05, gt=0.0, lt=1.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if not isinstance(self.gait, GaitOptions):
+            raise field_error(self, "gait", "must be a GaitOptions")
 
 
 @dataclass(frozen=True)
@@ -426,8 +437,6 @@ def analyze(recordings: Sequence[Recording], options: AnalysisOptions | None = N
         If a subject lacks an assisted or a non-assisted recording.
     """
     opt = options or AnalysisOptions()
-    if not opt.outlier_k > 0:
-        raise ConfigError(f"outlier_k must be positive, got {opt.outlier_k}")
     if not recordings:
         raise DataError("no recording to analyse")
     cds = [cycle_data(r, opt.gait, opt.outlier_k) for r in recordings]

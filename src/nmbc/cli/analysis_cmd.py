@@ -55,13 +55,15 @@ def register(app: typer.Typer) -> None:
         from nmbc.analysis import AnalysisOptions, GaitOptions, analyze, load_recording
         from nmbc.analysis.report import write_report
 
+        if not 0 < alpha < 1:
+            raise ConfigError(f"--alpha must be in (0, 1), got {alpha}")
+        if not outlier_k > 0:
+            raise ConfigError(f"--outlier-k must be > 0, got {outlier_k}")
         opts = AnalysisOptions(
             gait=GaitOptions(flexion=_check_flexion(knee_flexion)),
             outlier_k=outlier_k,
             alpha=alpha,
         )
-        if not 0 < alpha < 1:
-            raise ConfigError(f"--alpha must be in (0, 1), got {alpha}")
         recs = [load_recording(r, conditions=conditions) for r in recordings]
         with console.status("analysing…") if not as_json else nullcontext():
             result = analyze(recs, opts)

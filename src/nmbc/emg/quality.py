@@ -26,51 +26,43 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from nmbc._records import check_fields, param
 from nmbc.emg.recording import EmgRecording, as_recording
-from nmbc.errors import ConfigError
 
 __all__ = ["ChannelQuality", "QualityReport", "QualitySettings", "quality_report"]
 
 
 @dataclass(frozen=True)
 class QualitySettings:
-    """Thresholds of the quality checks (see the module docstring); units as the data."""
+    """Thresholds of the quality checks (see the module docstring); units as the data.
 
-    window_s: float = 0.05
-    flat_rel: float = 0.02
-    flat_abs: float = 0.0
-    disconnected_fraction: float = 0.9
-    rail: float | None = None
-    clip_min_count: int = 4
-    clip_tol: float = 1e-6
-    merge_gap_s: float = 0.05
-    mains_hz: tuple[float, ...] = (50.0, 60.0)
-    mains_window_s: float = 1.0
-    mains_prominence: float = 20.0
-    mains_min_fraction: float = 0.01
+    Raises
+    ------
+    ConfigError
+        On construction, naming the first threshold out of its range.
+    """
 
-    def validate(self) -> None:
-        """Raise :class:`ConfigError` naming the first bad threshold."""
-        checks = {
-            "window_s": self.window_s > 0,
-            "flat_rel": 0 <= self.flat_rel < 1,
-            "flat_abs": self.flat_abs >= 0,
-            "disconnected_fraction": 0 < self.disconnected_fraction <= 1,
-            "rail": self.rail is None or self.rail > 0,
-            "clip_min_count": self.clip_min_count >= 1,
-            "clip_tol": 0 <= self.clip_tol < 0.5,
-            "merge_gap_s": self.merge_gap_s >= 0,
-            "mains_window_s": self.mains_window_s > 0,
-            "mains_prominence": self.mains_prominence > 1,
-            "mains_min_fraction": 0 <= self.mains_min_fraction < 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"quality setting {name} has a bad value: {getattr(self, name)}")
+    _label: ClassVar[str] = "quality setting"
+
+    window_s: float = param(0.05, gt=0.0)
+    flat_rel: float = param(0.02, ge=0.0, lt=1.0)
+    flat_abs: float = param(0.0, ge=0.0)
+    disconnected_fraction: float = param(0.9, gt=0.0, le=1.0)
+    rail: float | None = param(None, gt=0.0)
+    clip_min_count: int = param(4, ge=1, integer=True)
+    clip_tol: float = param(1e-6, ge=0.0, lt=0.5)
+    merge_gap_s: float = param(0.05, ge=0.0)
+    mains_hz: tuple[float, ...] = param((50.0, 60.0), gt=0.0)
+    mains_window_s: float = param(1.0, gt=0.0)
+    mains_prominence: float = param(20.0, gt=1.0)
+    mains_min_fraction: float = param(0.01, ge=0.0, lt=1.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -303,7 +295,6 @@ def quality_report(
     QualityReport
     """
     qs = settings or QualitySettings()
-    qs.validate()
     rec: EmgRecording = as_recording(data, rate, names)
     w = max(2, round(qs.window_s * rec.rate))
     gap = round(qs.merge_gap_s * rec.rate)
