@@ -140,3 +140,21 @@ def test_conditions_override(rec_copy: Path, tmp_path: Path) -> None:
     p.write_text("start_s,end_s,label,kind\n0,50,all,condition\n")
     rec = load_recording(rec_copy, conditions=p)
     assert [s.label for s in rec.segments] == ["all"]
+
+
+def test_one_meaning_per_name_with_the_former_names_deprecated(synth_dirs: list[Path]) -> None:
+    # nmbc.runtime has its own Recording and the virtual protocol its own Segment: the
+    # analysis's are WalkingRecording and ConditionSpan; the old names still work, warning.
+    import nmbc.analysis as analysis
+    from nmbc.analysis.recording import ConditionSpan, WalkingRecording
+
+    rec = load_recording(synth_dirs[0])
+    assert type(rec) is WalkingRecording
+    assert all(type(s) is ConditionSpan for s in rec.segments)
+    with pytest.warns(DeprecationWarning, match="Recording is now WalkingRecording"):
+        assert analysis.Recording is WalkingRecording
+    with pytest.warns(DeprecationWarning, match="Segment is now ConditionSpan"):
+        from nmbc.analysis.recording import Segment
+    assert Segment is ConditionSpan
+    with pytest.raises(AttributeError, match=r"'nmbc\.analysis' has no attribute 'Nope'"):
+        _ = analysis.Nope

@@ -33,9 +33,9 @@ from nmbc.analysis.pipeline import (
     between_subjects,
 )
 from nmbc.analysis.recording import (
-    Recording,
+    ConditionSpan,
     RecordingMeta,
-    Segment,
+    WalkingRecording,
     load_conditions,
     load_recording,
     load_recordings,
@@ -57,16 +57,16 @@ __all__ = [
     "BetweenSubjects",
     "Column",
     "Comparison",
+    "ConditionSpan",
     "CycleData",
     "EffectSize",
     "EventAgreement",
     "GaitCycles",
     "GaitEvents",
     "GaitOptions",
-    "Recording",
     "RecordingMeta",
-    "Segment",
     "TestOutcome",
+    "WalkingRecording",
     "analyze",
     "between_subjects",
     "bonferroni_threshold",
@@ -88,3 +88,16 @@ __all__ = [
     "segment_inliers",
     "segment_trial",
 ]
+
+
+def __getattr__(name: str):
+    # The former names (Recording, Segment) still work, with a DeprecationWarning.
+    import warnings
+
+    from nmbc.analysis import recording
+
+    new = recording._RENAMED.get(name)
+    if new is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    warnings.warn(f"nmbc.analysis.{name} is now {new}", DeprecationWarning, stacklevel=2)
+    return getattr(recording, new)

@@ -35,7 +35,7 @@ import numpy as np
 
 from nmbc._records import check_fields, field_error, param
 from nmbc.analysis.gait import GaitCycles, cycles_from_events, knee_events, resample_cycles
-from nmbc.analysis.recording import Recording, Segment
+from nmbc.analysis.recording import ConditionSpan, WalkingRecording
 from nmbc.errors import ConfigError, DataError
 from nmbc.io.trial import Signals
 
@@ -138,7 +138,7 @@ class CycleData:
     sides: tuple[str, ...]
     n_cycles_side: dict[str, int] = field(default_factory=dict)
     unpaired: int = 0
-    segments: tuple[Segment, ...] = ()
+    segments: tuple[ConditionSpan, ...] = ()
     duration: float = 0.0
     inliers: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -189,7 +189,7 @@ def _side_columns(sig: Signals, side: str) -> dict[str, np.ndarray]:
     return out
 
 
-def _side_signals(rec: Recording, side: str) -> dict[str, np.ndarray]:
+def _side_signals(rec: WalkingRecording, side: str) -> dict[str, np.ndarray]:
     sig: dict[str, np.ndarray] = {}
     for base, col in _side_columns(rec.emg, side).items():
         sig[f"emg:{base}"] = col
@@ -241,7 +241,7 @@ def segment_inliers(
 
 
 def cycle_data(
-    rec: Recording, options: GaitOptions | None = None, outlier_k: float = 3.0
+    rec: WalkingRecording, options: GaitOptions | None = None, outlier_k: float = 3.0
 ) -> CycleData:
     """Segment a recording into strides and compute every per-stride quantity.
 

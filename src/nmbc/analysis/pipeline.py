@@ -48,7 +48,7 @@ import numpy as np
 
 from nmbc._records import check_fields, field_error, param
 from nmbc.analysis.metrics import CycleData, GaitOptions, cycle_data
-from nmbc.analysis.recording import Recording
+from nmbc.analysis.recording import WalkingRecording
 from nmbc.analysis.stats import (
     MIXED,
     TestOutcome,
@@ -428,7 +428,9 @@ def between_subjects(
     )
 
 
-def analyze(recordings: Sequence[Recording], options: AnalysisOptions | None = None) -> Analysis:
+def analyze(
+    recordings: Sequence[WalkingRecording], options: AnalysisOptions | None = None
+) -> Analysis:
     """Run the chain on recordings of one or more subjects (see the module docstring).
 
     Raises

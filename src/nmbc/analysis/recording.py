@@ -45,13 +45,28 @@ from nmbc.io.trial import Signals
 
 __all__ = [
     "RECORDING_FILES",
-    "Recording",
+    "ConditionSpan",
     "RecordingMeta",
-    "Segment",
+    "WalkingRecording",
     "load_conditions",
     "load_recording",
     "load_recordings",
 ]
+
+#: Former names (one meaning per name: ``nmbc.runtime`` has a ``Recording`` of its own, the
+#: virtual protocol a ``Segment``); using them warns.
+_RENAMED = {"Recording": "WalkingRecording", "Segment": "ConditionSpan"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _RENAMED:
+        import warnings
+
+        new = _RENAMED[name]
+        warnings.warn(f"nmbc.analysis.{name} is now {new}", DeprecationWarning, stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +98,7 @@ class RecordingMeta(BaseModel):
 
 
 @dataclass(frozen=True)
-class Segment:
+class ConditionSpan:
     """A span of an experiment: a locomotion condition or a transition between two.
 
     Attributes
@@ -102,7 +117,7 @@ class Segment:
     kind: Literal["condition", "transition"]
 
 
-def load_conditions(path: str | PathLike[str]) -> tuple[Segment, ...]:
+def load_conditions(path: str | PathLike[str]) -> tuple[ConditionSpan, ...]:
     """Read a conditions file: CSV with header ``start_s,end_s,label,kind``.
 
     ``start_s`` and ``end_s`` are seconds from the recording's first frame (half-open);
@@ -141,7 +156,7 @@ def load_conditions(path: str | PathLike[str]) -> tuple[Segment, ...]:
             header_line,
         )
     col = {c: names.index(c) for c in required}
-    segments: list[Segment] = []
+    segments: list[ConditionSpan] = []
     for line_no, line in rows[1:]:
         cells = [c.strip() for c in next(csv.reader([line]))]
         if len(cells) != len(names):
@@ -166,7 +181,7 @@ def load_conditions(path: str | PathLike[str]) -> tuple[Segment, ...]:
         label = cells[col["label"]]
         if not label:
             raise DataError("empty label", p, line_no, column="label")
-        segments.append(Segment(start, end, label, kind))  # type: ignore[arg-type]
+        segments.append(ConditionSpan(start, end, label, kind))  # type: ignore[arg-type]
     order = sorted(segments, key=lambda s: s.start)
     for a, b in itertools.pairwise(order):
         if b.start < a.end - 1e-9:
@@ -183,7 +198,7 @@ def load_conditions(path: str | PathLike[str]) -> tuple[Segment, ...]:
 
 
 @dataclass(frozen=True)
-class Recording:
+class WalkingRecording:
     """One walking session of one subject in one exoskeleton condition.
 
     Attributes
@@ -214,7 +229,7 @@ class Recording:
     torque_biological: Signals
     torque_exo: Signals
     muscle_forces: Signals | None = None
-    segments: tuple[Segment, ...] = ()
+    segments: tuple[ConditionSpan, ...] = ()
 
     @property
     def name(self) -> str:
@@ -271,7 +286,7 @@ def load_recording(
     folder: str | PathLike[str],
     *,
     conditions: str | PathLike[str] | None = None,
-) -> Recording:
+) -> WalkingRecording:
     """Load a recording folder.
 
     Parameters
@@ -357,7 +372,7 @@ def load_recording(
                 s.start,
                 duration,
             )
-    return Recording(
+    return WalkingRecording(
         path=f,
         meta=meta,
         time=time,
@@ -372,6 +387,6 @@ def load_recording(
 
 def load_recordings(
     folders: Sequence[str | PathLike[str]], *, conditions: str | PathLike[str] | None = None
-) -> list[Recording]:
+) -> list[WalkingRecording]:
     """Load several recordings (see :func:`load_recording`)."""
     return [load_recording(f, conditions=conditions) for f in folders]
