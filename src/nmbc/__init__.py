@@ -11,10 +11,8 @@ The package follows the pipeline: :mod:`nmbc.io` (files and trials), :mod:`nmbc.
 """
 
 from nmbc.errors import (
-    CalibrationWarning,
     ConfigError,
     DataError,
-    DeadlineMissError,
     EquilibriumError,
     MissingExtraError,
     NmbcError,
@@ -25,10 +23,8 @@ from nmbc.errors import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "CalibrationWarning",
     "ConfigError",
     "DataError",
-    "DeadlineMissError",
     "EquilibriumError",
     "MissingExtraError",
     "NmbcError",

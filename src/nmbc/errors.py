@@ -11,10 +11,8 @@ from __future__ import annotations
 from os import PathLike
 
 __all__ = [
-    "CalibrationWarning",
     "ConfigError",
     "DataError",
-    "DeadlineMissError",
     "EquilibriumError",
     "MissingExtraError",
     "NmbcError",
@@ -90,20 +88,10 @@ class NotCalibratedError(NmbcError, ValueError, AttributeError):
     """A calibrator or estimator is used before ``fit``."""
 
 
-class DeadlineMissError(NmbcError, RuntimeError):
-    """The real-time loop missed more deadlines than allowed."""
-
-    exit_code = 4
-
-
 class SafetyTrip(NmbcError, RuntimeError):
     """A safety check latched the exoskeleton command to zero."""
 
     exit_code = 4
-
-
-class CalibrationWarning(UserWarning):
-    """Calibration finished but did not converge, or parameters sit at their bounds."""
 
 
 def require(module: str, extra: str, purpose: str):

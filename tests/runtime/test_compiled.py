@@ -17,7 +17,7 @@ import pytest
 
 from nmbc.errors import ConfigError
 from nmbc.io.trial import load_trial
-from nmbc.runtime import FaultCause, LoopConfig, RealtimeLoop
+from nmbc.runtime import FaultCause, LoopConfig, RealtimeLoop, components
 from nmbc.runtime import _command as cmdk
 from nmbc.runtime.recording import RecordingWriter, read_recording
 from nmbc.runtime.safety import CommandGuard
@@ -36,9 +36,6 @@ from .doubles import (
     synthetic_gait,
 )
 from .harness import run_replay
-
-components = pytest.importorskip("nmbc.runtime.components")
-pytest.importorskip("nmbc.control")
 
 DOFS = ("ankle_angle_r", "ankle_angle_l")
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,14 +11,6 @@ from scipy import signal
 from nmbc.errors import ConfigError
 from nmbc.runtime import components
 from nmbc.runtime.protocols import Actuator, Assistance, EmgStage
-
-
-def test_model_missing_is_a_clear_error(tmp_path):
-    if importlib.util.find_spec("nmbc.model") is not None:
-        pytest.skip("the model is installed")
-    with pytest.raises(components.ComponentMissingError, match=r"nmbc\.model.*issue #4"):
-        components.load_subject(tmp_path / "s.toml")
-    assert components.ComponentMissingError.exit_code == 4
 
 
 def test_envelopes_pass_through():
@@ -75,7 +66,6 @@ def test_raw_emg_below_500_hz_is_refused():
 
 
 def test_assistance_adapter():
-    pytest.importorskip("nmbc.control")
     a = components.build_assistance(
         ("ankle_angle_r", "ankle_angle_l"),
         support_ratio=0.5,
@@ -96,7 +86,6 @@ def test_assistance_adapter():
 
 
 def test_simulated_actuator_tracks_a_command():
-    pytest.importorskip("nmbc.control")
     pytest.importorskip("control", reason="the controller design needs python-control")
     act = components.build_actuator(("ankle_angle_r",), period=0.001)
     assert isinstance(act, Actuator)
@@ -188,7 +177,6 @@ def test_build_model_refuses_a_tendon_longer_than_its_unit():
     """Issue 15 #5 for the live model: there is no trial, the neutral pose is checked."""
     from importlib import resources
 
-    pytest.importorskip("nmbc.model.emgdriven")
     from nmbc.errors import DataError
     from nmbc.model.subject import Subject
 

@@ -151,7 +151,6 @@ def test_ages_passed_to_assistance():
 def test_sample_stamped_during_the_tick_is_not_a_negative_age():
     """A sample stamped after the tick read its clock (it was pushed during the pulls) is not
     from the future: the assistance (the real one, which latches on a negative age) gets 0."""
-    pytest.importorskip("nmbc.control")
     from nmbc.runtime import components
 
     clock = FakeClock(T0)
@@ -311,7 +310,7 @@ def test_an_irregular_angle_stream_steps_the_model_by_its_time_stamps():
 
 def test_the_emg_driven_model_refuses_a_zero_step():
     """Why the first frame of an irregular stream is not stepped."""
-    components = pytest.importorskip("nmbc.runtime.components")
+    from nmbc.runtime import components
     from nmbc.virtual.person import generic_subject
 
     model = components.build_model(generic_subject())

@@ -311,7 +311,8 @@ def test_export_refuses_a_session_without_support_ratio(tmp_path):
 
 
 def test_export_readable_by_the_analysis(tmp_path):
-    analysis = pytest.importorskip("nmbc.analysis.recording", reason="analysis stage not here")
+    from nmbc.analysis import recording as analysis
+
     rng = np.random.default_rng(0)
     with RecordingWriter(tmp_path / "r", {"subject": "S1", "support_ratio": 0.4}) as w:
         names = ["ankle_angle_r", "knee_angle_r", "ankle_angle_l", "knee_angle_l"]

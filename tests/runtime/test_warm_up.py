@@ -152,7 +152,6 @@ def test_safety_warm_up_changes_no_check():
 
 
 def test_real_assistance_warm_up_changes_nothing():
-    pytest.importorskip("nmbc.control")
     from nmbc.runtime import components
 
     def make():

@@ -14,7 +14,19 @@ import sys
 import typer
 
 from nmbc import __version__
-from nmbc.cli import inspect_cmd
+from nmbc.cli import (
+    analysis_cmd,
+    calibrate_cmd,
+    control_cmd,
+    demo_cmd,
+    emg_cmd,
+    geometry_cmd,
+    inspect_cmd,
+    model_cmd,
+    runtime_cmd,
+    subject_cmd,
+    validate_cmd,
+)
 from nmbc.cli._common import err_console
 from nmbc.errors import NmbcError
 
@@ -48,35 +60,21 @@ def _root(
     )
 
 
-inspect_cmd.register(app)
-
-
-def _register_optional() -> None:
-    # Command groups land one issue at a time; each module registers itself.
-    import importlib
-
-    for mod in (
-        "geometry_cmd",
-        "subject_cmd",
-        "model_cmd",
-        "emg_cmd",
-        "calibrate_cmd",
-        "validate_cmd",
-        "control_cmd",
-        "runtime_cmd",
-        "analysis_cmd",
-        "demo_cmd",
-    ):
-        try:
-            module = importlib.import_module(f"nmbc.cli.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"nmbc.cli.{mod}":
-                continue
-            raise
-        module.register(app)
-
-
-_register_optional()
+# Each command module registers its commands (in the order of ``nmbc --help``).
+for _module in (
+    inspect_cmd,
+    geometry_cmd,
+    subject_cmd,
+    model_cmd,
+    emg_cmd,
+    calibrate_cmd,
+    validate_cmd,
+    control_cmd,
+    runtime_cmd,
+    analysis_cmd,
+    demo_cmd,
+):
+    _module.register(app)
 
 
 def _file_error(exc: OSError | UnicodeDecodeError) -> str:

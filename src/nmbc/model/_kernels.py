@@ -1,8 +1,7 @@
 """The model's fused streaming kernel: geometry and muscles of one frame in one compiled call.
 
-``_frame`` calls the geometry's per-pose kernel (``nmbc.geometry._kernels.evaluate_pose``, the
+``_frame`` calls the geometry's per-pose kernel (``nmbc.geometry.kernels.evaluate_pose``, the
 contract of ``docs/architecture.md``) and then :func:`nmbc.muscle._kernels._model_step_packed`.
-It exists only when the geometry module does (``HAVE_FUSED``).
 
 Numba's on-disk cache checks only this file: after ``nmbc/geometry/_kernels.py`` or
 ``nmbc/muscle/_kernels.py`` changes in a development checkout, delete
@@ -14,34 +13,27 @@ this file changed with it).
 from __future__ import annotations
 
 from nmbc._numba import jit
+from nmbc.geometry.kernels import evaluate_pose
 from nmbc.muscle._kernels import H_F_L, H_F_R, H_NC, H_NGEO, _model_step_packed
 
-try:
-    from nmbc.geometry._kernels import evaluate_pose  # type: ignore[import-not-found]
-except ImportError:  # the geometry stage is not installed
-    evaluate_pose = None
+__all__ = ["_frame"]
 
-HAVE_FUSED = evaluate_pose is not None
 
-__all__ = ["HAVE_FUSED"]
+@jit(error_model="numpy")
+def _frame(q, exc, dt, t_now, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oor, fb, ib,
+           do_commit):  # fmt: skip
+    """Geometry at pose ``q`` then the muscles and torques; returns (n_failed, n_out).
 
-if HAVE_FUSED:
-
-    @jit(error_model="numpy")
-    def _frame(q, exc, dt, t_now, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oor, fb, ib,
-               do_commit):  # fmt: skip
-        """Geometry at pose ``q`` then the muscles and torques; returns (n_failed, n_out).
-
-        ``oor`` (bool, per geometry muscle) receives the out-of-range flags; passing it also
-        gives ``evaluate_pose`` the signature the offline geometry compiles, so one compiled
-        (cached) version serves both.
-        """
-        ngeo = ib[H_NGEO]
-        nc = ib[H_NC]
-        o = ib[H_F_L]
-        lengths = fb[o : o + ngeo]
-        o = ib[H_F_R]
-        ma = fb[o : o + ngeo * nc].reshape((ngeo, nc))
-        n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, lengths, ma, oor)
-        n_bad = _model_step_packed(exc, dt, t_now, fb, ib, do_commit)
-        return n_bad, n_out
+    ``oor`` (bool, per geometry muscle) receives the out-of-range flags; passing it also
+    gives ``evaluate_pose`` the signature the offline geometry compiles, so one compiled
+    (cached) version serves both.
+    """
+    ngeo = ib[H_NGEO]
+    nc = ib[H_NC]
+    o = ib[H_F_L]
+    lengths = fb[o : o + ngeo]
+    o = ib[H_F_R]
+    ma = fb[o : o + ngeo * nc].reshape((ngeo, nc))
+    n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, lengths, ma, oor)
+    n_bad = _model_step_packed(exc, dt, t_now, fb, ib, do_commit)
+    return n_bad, n_out

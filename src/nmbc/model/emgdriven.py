@@ -22,7 +22,7 @@ Geometry
 The model needs an object with ``muscle_names``, ``coordinate_names`` and ``evaluate(q)``
 returning ``lengths (n, m)``, ``moment_arms (n, m, n_coords)`` and ``out_of_range (n, m)``, as
 :class:`nmbc.geometry.Geometry` provides (``docs/architecture.md``). The streaming stepper also
-uses its ``packed()`` arrays with ``nmbc.geometry._kernels.evaluate_pose`` when they exist.
+uses its ``packed()`` arrays with ``nmbc.geometry.kernels.evaluate_pose`` when they exist.
 """
 
 from __future__ import annotations
@@ -748,17 +748,14 @@ class _PoseGeometry:
         self.packed: tuple = ()
         packed = getattr(geometry, "packed", None)
         if callable(packed):
-            try:
-                from nmbc.geometry._kernels import evaluate_pose  # type: ignore[import-not-found]
+            from nmbc.geometry.kernels import evaluate_pose
 
-                self.kernel = evaluate_pose
-                p = packed()
-                p = tuple(p) if isinstance(p, tuple | list) else (p,)
-                # Writable contiguous copies: the same array types as the geometry's own
-                # evaluation, so the compiled (and cached) evaluate_pose is shared.
-                self.packed = tuple(np.array(a, order="C") for a in p)
-            except ImportError:
-                self.kernel = None
+            self.kernel = evaluate_pose
+            p = packed()
+            p = tuple(p) if isinstance(p, tuple | list) else (p,)
+            # Writable contiguous copies: the same array types as the geometry's own
+            # evaluation, so the compiled (and cached) evaluate_pose is shared.
+            self.packed = tuple(np.array(a, order="C") for a in p)
         self.q2 = np.zeros((1, n_coords))
         self.oor = np.zeros(len(geometry.muscle_names), dtype=np.bool_)
 
@@ -890,7 +887,7 @@ class ModelStepper:
         if self._pose.kernel is not None and len(self._pose.packed) == 5:
             from nmbc.model import _kernels as mk
 
-            if mk.HAVE_FUSED and mk.evaluate_pose is self._pose.kernel:
+            if mk.evaluate_pose is self._pose.kernel:
                 self._fused = mk._frame
         self._stiffness = stiffness
         self._q_last = np.zeros(n_c)

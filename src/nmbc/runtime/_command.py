@@ -49,13 +49,7 @@ from nmbc.control import _kernels as ck
 from nmbc.model import _kernels as mk
 from nmbc.muscle._kernels import H_F_TQ, H_NDOF
 
-if mk.HAVE_FUSED:
-    _model_frame = mk._frame
-else:  # no geometry stage: no compiled model either (the loop steps it in Python)
-
-    @jit
-    def _model_frame(q, exc, dt, t_now, g0, g1, g2, g3, g4, oor, fb, ib, do_commit):
-        return 0, 0
+_model_frame = mk._frame
 
 
 __all__ = [
