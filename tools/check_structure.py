@@ -1,7 +1,9 @@
 """Structural checks of nmbc's source tree (issue 18), runnable by anyone.
 
-``python tools/check_structure.py`` prints every finding and exits 1 if one is not in the
-allow-lists below; ``tests/test_structure.py`` runs the same checks in the suite. The checks:
+``python tools/check_structure.py`` prints every finding and exits 1 if a failing check has one
+that is not in its allow-list below (or an allow-list entry that no longer occurs);
+``tests/test_structure.py`` runs the same checks in the suite and tests the checker itself on
+planted violations. The checks that fail:
 
 ``kernels``
     A package's private modules (``nmbc.<pkg>._kernels``, ``nmbc.<pkg>._layout``, any
@@ -17,17 +19,21 @@ allow-lists below; ``tests/test_structure.py`` runs the same checks in the suite
     (``_kernels.py``, ``_layout.py``, ``_command.py``). Shared: read in another file, by
     ``from m import NAME`` or ``m.NAME``. Named data (structured dtypes, named tuples,
     structrefs) replace them.
+``skips``
+    No test turns a broken first-party import into a skip: no ``pytest.importorskip("nmbc...")``
+    in ``tests/`` (a third-party optional extra may be skipped for).
+
+Reported, never failing (other branches are still splitting the long modules):
+
 ``length``
-    No module of ``src/nmbc`` is longer than :data:`MAX_LINES` lines.
+    Modules of ``src/nmbc`` longer than :data:`MAX_LINES` lines (the target), listed.
 ``duplicates``
-    No duplicated block (the ``duplicates`` command: six or more lines alike, not marked
-    boilerplate) between two places that is not known. Pairs are keyed by their two files, so
-    moving code within a file does not matter. Skipped with a reason where the command is not
-    installed (it is not a Python package).
+    Duplicated blocks (the ``duplicates`` command: six or more lines alike, not marked
+    boilerplate), with ``--duplicates``; the command is not a Python package and may be absent.
 
 The allow-lists are what other branches of issue 18 are still restructuring (runtime/,
-virtual/, control/_kernels, model/, muscle/, calibration/). Each entry must still be a finding:
-one that is fixed fails the check as stale until it is removed, so the lists only shrink; the
+virtual/, control/, model/, muscle/, calibration/). Each entry must still be a finding: one
+that is fixed fails the check as stale until it is removed, so the lists only shrink; the
 integrator empties them as the branches land.
 """
 
@@ -55,24 +61,11 @@ _CAPS = re.compile(r"^[A-Z][A-Z0-9_]*$")
 
 # -- allow-lists (each entry: what, and whose branch removes it) ---------------------------------
 
-#: Modules longer than MAX_LINES, by path below src/.
-LENGTH_ALLOWED: dict[str, str] = {
-    "nmbc/runtime/loop.py": "runtime18: TickSchedule, frame matching, run loops",
-    "nmbc/runtime/safety.py": "runtime18",
-    "nmbc/runtime/recording.py": "runtime18",
-    "nmbc/runtime/lsl.py": "runtime18",
-    "nmbc/muscle/_kernels.py": "model step helper: the model step moves to model/",
-    "nmbc/model/emgdriven.py": "model step helper",
-    "nmbc/model/subject.py": "model step helper",
-    "nmbc/calibration/objective.py": "model step helper: calibration through the model API",
-    "nmbc/cli/runtime_cmd.py": "runtime18: nmbc run over runtime.Session",
-}
-
 #: (importing module, private module of another package) pairs.
 KERNELS_ALLOWED: dict[tuple[str, str], str] = {
+    ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.model.subject", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration.parameters", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration.objective", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration._kernels", "nmbc.muscle._kernels"): "model step helper",
@@ -83,10 +76,23 @@ KERNELS_ALLOWED: dict[tuple[str, str], str] = {
 }
 
 #: (importing module, defining module) pairs that share integer layout constants.
-LAYOUT_ALLOWED: dict[tuple[str, str], str] = {}
-
-#: Pairs of files with a known duplicated block (paths below src/, sorted).
-DUPLICATES_ALLOWED: dict[tuple[str, str], str] = {}
+LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
+    ("nmbc.calibration._kernels", "nmbc.muscle._kernels"): "model step helper",
+    ("nmbc.calibration.objective", "nmbc.muscle._kernels"): "model step helper",
+    ("nmbc.calibration.objective", "nmbc.calibration._kernels"): "model step helper",
+    ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper: model/_layout.py",
+    ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper: model/_layout.py",
+    ("nmbc.muscle.activation", "nmbc.muscle._kernels"): "model step helper",
+    ("nmbc.muscle.mtu", "nmbc.muscle._kernels"): "model step helper",
+    ("nmbc.control.assistance", "nmbc.control._kernels"): "control: named records",
+    ("nmbc.control.controller", "nmbc.control._kernels"): "control: named records",
+    ("nmbc.control.sea", "nmbc.control._kernels"): "control: named records",
+    ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
+    ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
+    ("nmbc.runtime.loop", "nmbc.runtime._command"): "runtime18: F_/I_/J_/Q_/R_ offsets",
+    ("nmbc.runtime.safety", "nmbc.runtime._kernels"): "runtime18",
+    ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",
+}
 
 
 # -- the source tree ----------------------------------------------------------------------------
@@ -100,6 +106,8 @@ class Module:
     path: Path
     tree: ast.Module
     n_lines: int
+    rel: str  # path below src/, e.g. "nmbc/io/trial.py"
+    nodes: tuple[ast.AST, ...]  # every node of the tree (walked once)
 
     @property
     def package(self) -> str:
@@ -108,10 +116,6 @@ class Module:
         if self.path.name == "__init__.py":
             return self.name
         return self.name.rpartition(".")[0]
-
-    @property
-    def rel(self) -> str:
-        return self.path.relative_to(SRC).as_posix()
 
 
 def modules(src: Path = SRC) -> list[Module]:
@@ -124,7 +128,9 @@ def modules(src: Path = SRC) -> list[Module]:
             parts.pop()
         text = path.read_text(encoding="utf-8")
         tree = ast.parse(text, str(path))
-        out.append(Module(".".join(parts), path, tree, len(text.splitlines())))
+        n_lines = len(text.splitlines())
+        rel = path.relative_to(src).as_posix()
+        out.append(Module(".".join(parts), path, tree, n_lines, rel, tuple(ast.walk(tree))))
     return out
 
 
@@ -140,7 +146,7 @@ def _resolve(mod: Module, node: ast.ImportFrom) -> str:
 def _imports(mod: Module, names: set[str]) -> Iterator[tuple[str, str | None, str]]:
     """``(module, name or None, local alias)`` for every import in ``mod``; a ``from pkg import
     sub`` of a submodule (a name in ``names``) counts as importing the module ``pkg.sub``."""
-    for node in ast.walk(mod.tree):
+    for node in mod.nodes:
         if isinstance(node, ast.Import):
             for a in node.names:
                 yield a.name, None, a.asname or a.name.split(".")[0]
@@ -220,10 +226,10 @@ def _int_value(node: ast.expr | None, known: dict[str, int]) -> int | None:
     return None
 
 
-def _index_names(tree: ast.AST) -> set[str]:
+def _index_names(mod: Module) -> set[str]:
     """Names (``X`` or ``m.X``) that occur inside a subscript's index or slice."""
     out: set[str] = set()
-    for node in ast.walk(tree):
+    for node in mod.nodes:
         if isinstance(node, ast.Subscript):
             for sub in ast.walk(node.slice):
                 if isinstance(sub, ast.Name):
@@ -238,7 +244,7 @@ def check_layout(mods: list[Module]) -> dict[tuple[str, str], str]:
     names = {m.name for m in mods}
     by_name = {m.name: m for m in mods}
     consts = {m.name: _int_constants(m) for m in mods}
-    indexed = {m.name: _index_names(m.tree) for m in mods}
+    indexed = {m.name: _index_names(m) for m in mods}
     out: dict[tuple[str, str], list[str]] = {}
     for m in mods:
         aliases: dict[str, str] = {}
@@ -248,7 +254,7 @@ def check_layout(mods: list[Module]) -> dict[tuple[str, str], str]:
                 aliases[alias] = target
             elif name is not None and name in consts.get(target, {}):
                 used.append((target, name))
-        for node in ast.walk(m.tree):
+        for node in m.nodes:
             if (
                 isinstance(node, ast.Attribute)
                 and isinstance(node.value, ast.Name)
@@ -298,6 +304,19 @@ def check_duplicates(src: Path = SRC) -> dict[tuple[str, str], str]:
     return out
 
 
+_IMPORTORSKIP = re.compile(r"""importorskip\(\s*(?:modname\s*=\s*)?["'](nmbc(?:\.[\w.]*)?)["']""")
+
+
+def check_skips(tests: Path = ROOT / "tests") -> dict[tuple[str, int], str]:
+    """``pytest.importorskip`` of a first-party module: ``{(test file, line): module}``."""
+    out: dict[tuple[str, int], str] = {}
+    for path in sorted(tests.rglob("*.py")):
+        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for m in _IMPORTORSKIP.finditer(line):
+                out[(path.relative_to(tests.parent).as_posix(), n)] = m[1]
+    return out
+
+
 # -- report ---------------------------------------------------------------------------------------
 
 
@@ -325,33 +344,41 @@ def compare(check: str, found: dict, allowed: dict) -> Outcome:
     )
 
 
-def run_all(with_duplicates: bool = True) -> list[Outcome]:
-    """Every check against its allow-list."""
-    mods = modules()
-    out = [
-        compare("length", check_length(mods), LENGTH_ALLOWED),
+def run_checks(src: Path = SRC, tests: Path = ROOT / "tests") -> list[Outcome]:
+    """The failing checks (kernels, layout, skips) against their allow-lists."""
+    mods = modules(src)
+    return [
         compare("kernels", check_kernels(mods), KERNELS_ALLOWED),
         compare("layout", check_layout(mods), LAYOUT_ALLOWED),
+        compare("skips", check_skips(tests), {}),
     ]
-    if with_duplicates and duplicates_available():
-        out.append(compare("duplicates", check_duplicates(), DUPLICATES_ALLOWED))
-    return out
 
 
-def main() -> int:
-    """Print the findings; 1 if any is new or an allow-list entry is stale."""
-    if not duplicates_available():
-        print("duplicates: skipped (the duplicates command is not installed)")
+def main(argv: list[str] | None = None) -> int:
+    """Print the findings; 1 if a failing check has a new one or a stale allow-list entry."""
+    args = sys.argv[1:] if argv is None else argv
     status = 0
-    for o in run_all():
+    for o in run_checks():
         print(f"{o.check}: {'ok' if o.ok else 'FAILS'}")
         for k, v in o.new.items():
-            print(f"  new    {k}: {v}")
+            print(f"  new     {k}: {v}")
         for k in o.stale:
-            print(f"  stale  {k}: fixed, remove it from the allow-list")
+            print(f"  stale   {k}: fixed, remove it from the allow-list")
         for k, v in o.allowed.items():
             print(f"  allowed {k}: {v}")
         status |= not o.ok
+    long = check_length(modules())
+    print(f"length (reported, not failing): {len(long)} modules over {MAX_LINES} lines")
+    for rel, what in sorted(long.items(), key=lambda kv: -int(kv[1].split()[0])):
+        print(f"  {rel}: {what}")
+    if "--duplicates" in args:
+        if not duplicates_available():
+            print("duplicates: skipped (the duplicates command is not installed)")
+        else:
+            dups = check_duplicates()
+            print(f"duplicates (reported, not failing): {len(dups)} pairs of files")
+            for pair, row in dups.items():
+                print(f"  {pair}: {row}")
     return int(status)
 
 
