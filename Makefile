@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # make test installs the versions the suite was last green with; make test-latest the newest.
 CONSTRAINTS := constraints.txt
 VENV_LATEST ?= .venv-latest
-EXTRAS_TEST := test,opensim,stream,stats,c3d,control,report
+EXTRAS_TEST := test,opensim,stream,stats,c3d,control,report,distributed
 EXTRAS_DEMO := control,report,stats
 LINT_PATHS := src tests benchmarks tools
 

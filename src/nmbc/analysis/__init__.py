@@ -3,101 +3,72 @@
 See ``docs/analysis.md`` for the recording format and the exact definitions.
 """
 
-from nmbc.analysis.gait import (
-    EventAgreement,
-    GaitCycles,
-    GaitEvents,
-    compare_events,
-    cycles_from_events,
-    grf_heel_strikes,
-    knee_events,
-    resample_cycles,
-    segment_trial,
-)
-from nmbc.analysis.metrics import (
-    CycleData,
-    GaitOptions,
-    cycle_data,
-    iqr_inliers,
-    rms,
-    segment_inliers,
-)
-from nmbc.analysis.pipeline import (
-    ALL,
-    Analysis,
-    AnalysisOptions,
-    BetweenSubjects,
-    Column,
-    Comparison,
-    analyze,
-    between_subjects,
-)
-from nmbc.analysis.recording import (
-    ConditionSpan,
-    RecordingMeta,
-    WalkingRecording,
-    load_conditions,
-    load_recording,
-    load_recordings,
-)
-from nmbc.analysis.stats import (
-    EffectSize,
-    TestOutcome,
-    bonferroni_threshold,
-    compare_samples,
-    effect_size,
-    mixed_model_test,
-    percent_change,
+from typing import Any
+
+from nmbc._lazy import exports
+
+_lazy_getattr, __dir__, __all__ = exports(
+    globals(),
+    {
+        ".gait": (
+            "EventAgreement",
+            "GaitCycles",
+            "GaitEvents",
+            "compare_events",
+            "cycles_from_events",
+            "grf_heel_strikes",
+            "knee_events",
+            "resample_cycles",
+            "segment_trial",
+        ),
+        ".metrics": (
+            "CycleData",
+            "GaitOptions",
+            "cycle_data",
+            "iqr_inliers",
+            "rms",
+            "segment_inliers",
+        ),
+        ".pipeline": (
+            "ALL",
+            "Analysis",
+            "AnalysisOptions",
+            "Column",
+            "Comparison",
+            "analyze",
+            "BetweenSubjects",
+            "between_subjects",
+        ),
+        ".recording": (
+            "ConditionSpan",
+            "RecordingMeta",
+            "WalkingRecording",
+            "load_conditions",
+            "load_recording",
+            "load_recordings",
+        ),
+        ".stats": (
+            "TestOutcome",
+            "bonferroni_threshold",
+            "compare_samples",
+            "mixed_model_test",
+            "percent_change",
+            "EffectSize",
+            "effect_size",
+        ),
+    },
 )
 
-__all__ = [
-    "ALL",
-    "Analysis",
-    "AnalysisOptions",
-    "BetweenSubjects",
-    "Column",
-    "Comparison",
-    "ConditionSpan",
-    "CycleData",
-    "EffectSize",
-    "EventAgreement",
-    "GaitCycles",
-    "GaitEvents",
-    "GaitOptions",
-    "RecordingMeta",
-    "TestOutcome",
-    "WalkingRecording",
-    "analyze",
-    "between_subjects",
-    "bonferroni_threshold",
-    "compare_events",
-    "compare_samples",
-    "cycle_data",
-    "cycles_from_events",
-    "effect_size",
-    "grf_heel_strikes",
-    "iqr_inliers",
-    "knee_events",
-    "load_conditions",
-    "load_recording",
-    "load_recordings",
-    "mixed_model_test",
-    "percent_change",
-    "resample_cycles",
-    "rms",
-    "segment_inliers",
-    "segment_trial",
-]
+#: Former names (one meaning per name: ``nmbc.runtime`` has a ``Recording`` of its own, the
+#: virtual protocol a ``Segment``); they still work, with a DeprecationWarning.
+_RENAMED = {"Recording": "WalkingRecording", "Segment": "ConditionSpan"}
 
 
-def __getattr__(name: str):
-    # The former names (Recording, Segment) still work, with a DeprecationWarning.
+def __getattr__(name: str) -> Any:
+    new = _RENAMED.get(name)
+    if new is None:
+        return _lazy_getattr(name)
     import warnings
 
-    from nmbc.analysis import recording
-
-    new = recording._RENAMED.get(name)
-    if new is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     warnings.warn(f"nmbc.analysis.{name} is now {new}", DeprecationWarning, stacklevel=2)
-    return getattr(recording, new)
+    return _lazy_getattr(new)
