@@ -265,7 +265,7 @@ def _settings(options: dict[str, Any]):
 
 
 def _write_json(path: Path, payload: Any) -> Path:
-    from nmbc.cli._common import dumps
+    from nmbc._json import dumps
 
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(dumps(payload) + "\n", encoding="utf-8")

@@ -2,49 +2,16 @@
 
 from __future__ import annotations
 
-import json
-import math
-import sys
 from typing import Any
 
 from rich.console import Console
 
+from nmbc._json import dumps
+
+__all__ = ["console", "dumps", "err_console", "print_json"]
+
 console = Console()
 err_console = Console(stderr=True)
-
-
-def _default(obj: Any) -> Any:
-    np = sys.modules.get("numpy")  # numpy values exist only if numpy is loaded: never import it
-    if np is not None and isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if np is not None and isinstance(obj, np.generic):
-        return obj.item()
-    if hasattr(obj, "__fspath__"):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def _clean(obj: Any) -> Any:
-    # JSON has no NaN: report it as null rather than emitting invalid JSON.
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    np = sys.modules.get("numpy")  # no numpy loaded: no numpy values to convert
-    if np is None:
-        return obj
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _clean(obj.item())
-    return obj
-
-
-def dumps(payload: Any) -> str:
-    """Serialise a result for ``--json`` (NaN/inf become ``null``)."""
-    return json.dumps(_clean(payload), indent=2, default=_default, allow_nan=False)
 
 
 def print_json(payload: Any) -> None:
