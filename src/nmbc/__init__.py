@@ -27,10 +27,8 @@ __getattr__, __dir__, _names = exports(
     globals(),
     {
         "nmbc.errors": (
-            "CalibrationWarning",
             "ConfigError",
             "DataError",
-            "DeadlineMissError",
             "EquilibriumError",
             "MissingExtraError",
             "NmbcError",
