@@ -3,9 +3,11 @@
 See ``docs/analysis.md`` for the recording format and the exact definitions.
 """
 
+from typing import Any
+
 from nmbc._lazy import exports
 
-__getattr__, __dir__, __all__ = exports(
+_lazy_getattr, __dir__, __all__ = exports(
     globals(),
     {
         ".gait": (
@@ -38,9 +40,9 @@ __getattr__, __dir__, __all__ = exports(
             "between_subjects",
         ),
         ".recording": (
-            "Recording",
+            "ConditionSpan",
             "RecordingMeta",
-            "Segment",
+            "WalkingRecording",
             "load_conditions",
             "load_recording",
             "load_recordings",
@@ -56,3 +58,17 @@ __getattr__, __dir__, __all__ = exports(
         ),
     },
 )
+
+#: Former names (one meaning per name: ``nmbc.runtime`` has a ``Recording`` of its own, the
+#: virtual protocol a ``Segment``); they still work, with a DeprecationWarning.
+_RENAMED = {"Recording": "WalkingRecording", "Segment": "ConditionSpan"}
+
+
+def __getattr__(name: str) -> Any:
+    new = _RENAMED.get(name)
+    if new is None:
+        return _lazy_getattr(name)
+    import warnings
+
+    warnings.warn(f"nmbc.analysis.{name} is now {new}", DeprecationWarning, stacklevel=2)
+    return _lazy_getattr(new)

@@ -57,7 +57,7 @@ class LoopConfig:
         runs in compiled code without the GIL in a thread of its own
         (:mod:`nmbc.runtime._command`), while this thread runs the input part (pulls, checks,
         EMG stage, model, watchdog, recording) every period. Needs the control stage's
-        assistance and simulated actuator (``components.build_assistance`` /
+        assistance and simulated actuator (``stages.build_assistance`` /
         ``build_actuator``), LSL outlets (or none) and the real clock; the arithmetic is the
         same.
     compiled_spin_s
