@@ -232,3 +232,51 @@ def test_prior_adds_the_gaussian_term_and_fast_mode_tracks_it(stiff_subject, sho
     assert plain.evaluate(obj.start) == obj.evaluate(obj.start)  # zero at the centre
     with pytest.raises(ConfigError, match="prior_weight"):
         ObjectiveSettings(prior_weight=-1.0).validate()
+
+
+@pytest.fixture(scope="module", params=["stiff", "elastic"])
+def ceinms_subject(request, tmp_path_factory):
+    """The ankle subject in CEINMS-RT mode (its curves, tendon spline and velocity)."""
+    from calibration_fixtures import GEOMETRY
+
+    from nmbc.calibration import restrict_subject
+    from nmbc.model.ceinms import import_ceinms_subject
+    from nmbc.model.subject import load_subject, save_subject
+    from shared_data import LOWERLIMB, need
+
+    out = tmp_path_factory.mktemp("ceinms") / "subject.toml"
+    s = import_ceinms_subject(
+        need(LOWERLIMB) / "model" / "subjectCalibrated_ceinms.xml", GEOMETRY, out,
+        tendon=request.param, mode="ceinms-rt",
+    )  # fmt: skip
+    save_subject(s, out)
+    return restrict_subject(load_subject(out), ["ankle_angle_r"])
+
+
+def test_ceinms_velocity_table_leaves_the_cost_unchanged(ceinms_subject, short_trials,
+                                                         monkeypatch) -> None:  # fmt: skip
+    """CEINMS-RT mode: the objective with the velocity weights computed once per objective
+    (issue 19) == the same objective with the weights computed per muscle and frame (the
+    implementation before), bit for bit, in full and one-coordinate evaluations, over two
+    concatenated trials; and == the offline model's twin sums."""
+    from nmbc.muscle import _kernels as mk
+
+    obj, _, prepared = _objective(ceinms_subject, short_trials, params="ceinms")
+    assert obj._wtab.shape == (obj._time.size, mk.TRACE_SIZE)
+    monkeypatch.setattr(mk, "trace_table", lambda *a, **k: mk.no_trace_table())
+    before, _, _ = _objective(ceinms_subject, short_trials, params="ceinms")
+    assert before._wtab.shape[0] == 0
+    rng = np.random.default_rng(7)
+    x = _random_point(obj, 8)
+    assert obj.reset(x) == before.reset(x)
+    for _ in range(12):
+        i = int(rng.integers(x.size))
+        v = obj.lower[i] + (obj.upper[i] - obj.lower[i]) * rng.random()
+        assert obj.trial(i, v) == before.trial(i, v)
+        obj.accept()
+        before.accept()
+        x[i] = v
+    assert obj.evaluate(x) == before.evaluate(x)
+    twin = EmgDrivenModel(_subject_at(obj, ceinms_subject, x))
+    ref, _, _ = objective_reference(twin, prepared, obj.dofs, obj.settings)
+    np.testing.assert_allclose(obj.evaluate(x), ref, rtol=1e-9)

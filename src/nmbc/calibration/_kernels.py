@@ -98,7 +98,7 @@ def _chunk_table(muscles, offsets, chunk):
 
 
 @jit(parallel=True)
-def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, chunk,
+def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, wtab, chunk,
                      pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form,
                      act, force, lnorm, pen_out, fail_out, keep_act=0):  # fmt: skip
     """Forces of the muscles ``muscles`` over all trials with parameters ``P``.
@@ -111,6 +111,10 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
         Concatenated trials: ``(N,)`` s, ``(M, N)`` excitations, ``(M, N)`` m.
     P, opts, sets, bx, cf, sz
         The muscle model's packed parameters, options and curves (``nmbc.muscle._kernels``).
+    wtab
+        CEINMS-RT's velocity weights of every frame (``nmbc.muscle._kernels.trace_table`` of
+        ``time`` and ``offsets``: they depend on the times only, so they are computed once per
+        objective), or an empty ``(0, TRACE_SIZE)`` table (nmbc's velocity needs none).
     chunk
         Frames per job for a stiff tendon (see the module docstring); 0 for one job per trial.
     pen_w
@@ -132,8 +136,8 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
         # One job per (muscle, trial) doing activation and muscle-tendon unit: a single
         # parallel region per call, so that a thread preempted by another process delays one
         # barrier only (the machine is shared).
-        _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, mode, pen_w,
-                      pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force, lnorm,
+        _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, wtab, mode,
+                      pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force, lnorm,
                       pen_out, fail_out, keep_act)  # fmt: skip
         return
     # Activations: one job per (muscle, trial).
@@ -174,8 +178,9 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
         k_ = np.empty(n)
         st = np.zeros(n, dtype=np.int64)
         prm = P[:, m].copy()
+        # Chunks serve the stiff tendon in nmbc mode only (no trace): no table.
         mk._muscle_trajectory(time[s:b], lmt[m, s:b], act[k, s:b], prm, opts, sets, bx, cf, sz,
-                              f_, l_, v_, e_, p_, k_, st)  # fmt: skip
+                              wtab, np.int64(-1), f_, l_, v_, e_, p_, k_, st)  # fmt: skip
         lopt = prm[mk.P_LOPT]
         pen = 0.0
         nf = 0
@@ -201,9 +206,9 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
 
 
 @jit(parallel=True)
-def _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, mode, pen_w,
-                  pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force, lnorm, pen_out,
-                  fail_out, keep_act):  # fmt: skip
+def _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, wtab, mode,
+                  pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force, lnorm,
+                  pen_out, fail_out, keep_act):  # fmt: skip
     """:func:`_compute_muscles` with one job per (muscle, trial) (elastic tendon)."""
     n_k = muscles.shape[0]
     n_t = offsets.shape[0] - 1
@@ -232,7 +237,7 @@ def _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, m
         st = np.zeros(n, dtype=np.int64)
         prm = P[:, m].copy()
         mk._muscle_trajectory(time[s:e], lmt[m, s:e], act[k, s:e], prm, opts, sets, bx, cf, sz,
-                              force[k, s:e], l_, v_, e_, p_, k_, st)  # fmt: skip
+                              wtab, s, force[k, s:e], l_, v_, e_, p_, k_, st)  # fmt: skip
         lopt = prm[mk.P_LOPT]
         pen = 0.0
         nf = 0

@@ -456,6 +456,13 @@ class TorqueObjective:
         n_d = len(dof_idx)
         self._offsets = offsets
         self._time = np.ascontiguousarray(np.concatenate([p.time for p in trials]))
+        # CEINMS-RT's fibre-velocity weights depend on the frame times only: computed once here
+        # instead of per muscle, frame and evaluation.
+        self._wtab = (
+            mk.trace_table(self._time, offsets)
+            if self._opts[mk.O_CEINMS] == 1
+            else mk.no_trace_table()
+        )
         self._exc = np.ascontiguousarray(np.concatenate([p.excitations for p in trials], axis=1))
         self._lmt = np.ascontiguousarray(np.concatenate([p.lengths for p in trials], axis=1))
         self._ma = np.ascontiguousarray(
@@ -614,8 +621,8 @@ class TorqueObjective:
         bx, cf, sz = self._curves
         ck._compute_muscles(
             muscles, self._time, self._exc, self._lmt, self._offsets, P, self._opts, S,
-            bx, cf, sz, self._chunk, self._pen_w, *self._pen_args, act, force, lnorm, pen, fail,
-            keep_act,
+            bx, cf, sz, self._wtab, self._chunk, self._pen_w, *self._pen_args, act, force,
+            lnorm, pen, fail, keep_act,
         )  # fmt: skip
 
     def _penalty_with(self, muscles: np.ndarray, new: np.ndarray) -> float:

@@ -384,7 +384,10 @@ class EmgDrivenModel:
         """Muscle excitations ``(n_frames, n_muscles)``: the mean of each muscle's channels,
         or its ``[excitations]`` source (a synergy's weighted sum of channel excitations, or a
         constant). ``time`` (s) is needed with ``[emg] floor_rise``."""
-        x = self.channel_excitations(emg, time) @ self.subject.mixing().T
+        # einsum, not ``@``: a (frames × channels) by (channels × muscles) product is far too
+        # small for threaded BLAS, whose threads cost 17–30 ms per walk36 trial (3–5 µs per
+        # frame) on a loaded 2-core machine against ≈ 1 ms here (issue 19).
+        x = np.einsum("nc,mc->nm", self.channel_excitations(emg, time), self.subject.mixing())
         const = self.subject.constant_excitations()
         return x + const[None, :] if const.any() else x
 
@@ -612,6 +615,8 @@ class EmgDrivenModel:
         status = np.zeros(n, dtype=np.int64)
         n_bad = 0
         mode = int(opts[kern.O_ACTIVATION])
+        # CEINMS-RT's velocity weights depend on the times only: once for all muscles.
+        wtab = kern.trace_table(t) if opts[kern.O_CEINMS] == 1 else kern.no_trace_table()
         for i in idx:
             kern._activation_trajectory(
                 t, prepared.excitations[i], P[kern.P_SHAPE, i], P[kern.P_C1, i], P[kern.P_C2, i],
@@ -619,7 +624,7 @@ class EmgDrivenModel:
             )  # fmt: skip
             n_bad += kern._muscle_trajectory(
                 t, prepared.lengths[i], act, np.ascontiguousarray(P[:, i]), opts, sets, bx, cf, sz,
-                out[i], *scratch, status,
+                wtab, np.int64(0), out[i], *scratch, status,
             )  # fmt: skip
         return out, n_bad
 

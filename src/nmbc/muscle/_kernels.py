@@ -810,6 +810,59 @@ def _activation_trajectory(time, u, shape, c1, c2, delay, mode, out):
 
 
 @jit(error_model="numpy")
+def _trace_table(time, offsets, out):
+    """CEINMS-RT's fibre-velocity weights of every frame, computed once for all muscles.
+
+    Row ``i`` of ``out`` ``(n_frames, TRACE_SIZE)`` holds the weights :func:`_trace_slope` uses
+    at frame ``i`` of the trial ``offsets[t]:offsets[t + 1]`` that contains it (the spline
+    through the times of the trial's last ``min(i − start + 1, TRACE_SIZE)`` frames). They
+    depend on the times only, so the muscles of a trial (and every calibration evaluation) can
+    share them; they are computed by :func:`_trace_weights` on the same times as
+    :func:`_muscle_trajectory` would, so a trajectory using them gives the same numbers.
+    """
+    scratch = np.empty((6, TRACE_SIZE))
+    tt = scratch[4]
+    w = scratch[5]
+    for t in range(offsets.shape[0] - 1):
+        s = offsets[t]
+        for i in range(s, offsets[t + 1]):
+            count = i - s + 1
+            if count > TRACE_SIZE:
+                count = TRACE_SIZE
+            for k in range(count):
+                tt[k] = time[i - count + 1 + k]
+            _trace_weights(tt, count, scratch[:4], w)
+            for k in range(TRACE_SIZE):
+                out[i, k] = w[k] if k < count else 0.0
+
+
+@jit(error_model="numpy")
+def _table_slope(wtab, row, ll, n):
+    """:func:`_trace_slope` with the weights of row ``row`` of a :func:`_trace_table` (the
+    same sum, in the same order)."""
+    v = 0.0
+    for k in range(n - 1):
+        v += wtab[row, k] * (ll[k] - ll[n - 1])
+    return v
+
+
+def trace_table(time: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
+    """:func:`_trace_table` of ``time`` (s; trials ``offsets[t]:offsets[t + 1]``, default one
+    trial): ``(n_frames, TRACE_SIZE)`` float64, C order, for :func:`_muscle_trajectory`."""
+    t = np.ascontiguousarray(time, dtype=np.float64)
+    if offsets is None:
+        offsets = np.array([0, t.size], dtype=np.int64)
+    out = np.empty((t.size, TRACE_SIZE))
+    _trace_table(t, np.ascontiguousarray(offsets, dtype=np.int64), out)
+    return out
+
+
+def no_trace_table() -> np.ndarray:
+    """An empty table: :func:`_muscle_trajectory` computes the weights itself (or needs none)."""
+    return np.empty((0, TRACE_SIZE))
+
+
+@jit(error_model="numpy")
 def _muscle_trajectory(
     time,
     lmt,
@@ -820,6 +873,8 @@ def _muscle_trajectory(
     bx,
     cf,
     sz,
+    wtab,
+    w0,
     out_force,
     out_length,
     out_velocity,
@@ -832,6 +887,10 @@ def _muscle_trajectory(
 
     Muscles are independent here (calibration recomputes one muscle at a time). Returns the
     number of frames with a non-zero status.
+
+    ``wtab``: CEINMS-RT's velocity weights (:func:`_trace_table`) of ``time``'s frames, rows
+    from ``w0`` on; used (CEINMS mode) while every frame so far entered the trace, else (fewer
+    rows than frames, an invalid frame) the weights are computed frame by frame.
     """
     n = time.shape[0]
     fmax_s = prm[P_FMAX] * prm[P_STRENGTH]
@@ -849,6 +908,7 @@ def _muscle_trajectory(
     has_prev = n < 0  # False, typed bool rather than literal: one compiled _elastic_length
     n_bad = 0
     count = 0
+    use_tab = ceinms and w0 >= 0 and wtab.shape[0] >= w0 + n and wtab.shape[1] == TRACE_SIZE
     for i in range(n):
         dt = time[i] - time[i - 1] if i > 0 else 0.0
         a = act[i]
@@ -862,6 +922,7 @@ def _muscle_trajectory(
             out_stiffness[i] = math.nan
             out_status[i] = ST_INVALID
             n_bad += 1
+            use_tab = False  # the frame does not enter the trace: the table no longer fits it
             continue
         if i == 0 and ceinms:
             dt = time[0] if time[0] > 0.0 else 0.01  # CEINMS-RT measures the first step from 0
@@ -879,7 +940,10 @@ def _muscle_trajectory(
             tt[count] = time[i]
             ll[count] = length
             count += 1
-            v = _trace_slope(tt, ll, count, scratch)
+            if use_tab:
+                v = _table_slope(wtab, w0 + i, ll, count)
+            else:
+                v = _trace_slope(tt, ll, count, scratch)
         else:
             v = (length - l_prev) / dt if has_prev else 0.0
         force, eps, alpha, k = _mtu_output(
@@ -921,6 +985,13 @@ def _estimate_muscles(
 ):
     """All muscles over a trial, arrays ``(n_muscles, n_frames)``; returns the bad-frame count."""
     n_bad = 0
+    # CEINMS-RT's velocity weights depend on the times only: once for every muscle.
+    rows = time.shape[0] if opts[O_CEINMS] == 1 else 0
+    wtab = np.empty((rows, TRACE_SIZE))
+    if rows > 0:
+        bounds = np.zeros(2, dtype=np.int64)
+        bounds[1] = rows
+        _trace_table(time, bounds, wtab)
     for m in range(lmt.shape[0]):
         n_bad += _muscle_trajectory(
             time,
@@ -932,6 +1003,8 @@ def _estimate_muscles(
             bx,
             cf,
             sz,
+            wtab,
+            np.int64(0),
             out_force[m],
             out_length[m],
             out_velocity[m],
