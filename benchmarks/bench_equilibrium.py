@@ -22,7 +22,11 @@ own options on the same subject (``mode="nmbc"``: warm-started equilibrium).
 ``git archive`` of main) in a subprocess, alternating with this tree ``--rounds`` times, and
 prints both side by side (the machine is shared: interleaving keeps the load comparable).
 
-Run ``python benchmarks/bench_equilibrium.py [--before SRC] [--rounds N] [--quick]``.
+``--tolerance`` prints, for nmbc's options, the torque error of each Brent tolerance against a
+1e-13 m solve and the evaluations per solve it costs.
+
+Run ``python benchmarks/bench_equilibrium.py [--before SRC] [--rounds N] [--quick]
+[--tolerance]``.
 """
 
 from __future__ import annotations
@@ -270,6 +274,32 @@ def calibration_rate(mode: str, tendon: str, folder: Path, seconds: float = 3.0)
             "frames": int(obj._time.size)}  # fmt: skip
 
 
+def tolerance_table() -> None:
+    """Torque error of Brent's length tolerance (nmbc options, walk36) against a 1e-13 m solve,
+    and residual evaluations per solve (first 15 s), per tolerance."""
+    import tempfile
+    from dataclasses import replace
+
+    from nmbc.io.trial import load_trial
+    from nmbc.model.emgdriven import EmgDrivenModel
+
+    trial = load_trial(LOW / "walk36")
+    with tempfile.TemporaryDirectory() as tmp:
+        m, geo = _model("nmbc", "elastic", Path(tmp))
+        exc = m.muscle_excitations(trial.emg, trial.time)
+        lengths, ma, _, _ = m.kinematics(trial.angles)
+        ref = None
+        for tol in (1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7):
+            mm = EmgDrivenModel(m.subject, geometry=geo, options=replace(m.options, tolerance=tol))
+            tq = mm.estimate_kinematics(trial.time, exc, lengths, ma).torques.values
+            ref = tq if ref is None else ref
+            err = np.abs(tq - ref).max(axis=0)
+            c = count_evaluations(mm, trial.window(0, 15))
+            print(f"tolerance {tol:.0e} m: max |Δτ| {', '.join(f'{e:.1e}' for e in err)} N·m "
+                  f"({', '.join(m.dof_names)}); evaluations per solve mean {c['mean']:.2f}, "
+                  f"p95 {c['p95']:.0f}")  # fmt: skip
+
+
 def measure(quick: bool) -> dict:
     """Every figure, for this interpreter's nmbc."""
     import tempfile
@@ -349,9 +379,13 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", action="store_true", help="one JSON line (used by --before)")
+    ap.add_argument("--tolerance", action="store_true", help="only the tolerance table")
     args = ap.parse_args()
     if not LOW.exists() or not REF.exists():
         print(f"shared data not found at {LOW} / {REF}: nothing to benchmark")
+        return 0
+    if args.tolerance:
+        tolerance_table()
         return 0
     if args.json:
         print(json.dumps(measure(args.quick)))
