@@ -72,6 +72,11 @@ KERNELS_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
     ("nmbc.runtime._command", "nmbc.model._kernels"): "runtime18",
     ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
+    (
+        "nmbc.runtime._kernels",
+        "nmbc.control._kernels",
+    ): "runtime18: the actuator tick both paths call",
+    ("nmbc.runtime.stages", "nmbc.control._kernels"): "runtime18: the assistance's per-tick kernel",
     ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",
 }
 
@@ -89,7 +94,8 @@ LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.control.sea", "nmbc.control._kernels"): "control: named records",
     ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
     ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
-    ("nmbc.runtime.loop", "nmbc.runtime._command"): "runtime18: F_/I_/J_/Q_/R_ offsets",
+    ("nmbc.runtime.compiled", "nmbc.runtime._command"): "runtime18: F_/I_/J_/Q_/R_ offsets",
+    ("nmbc.runtime.stages", "nmbc.control._kernels"): "runtime18: AS_FAULT, FAULT_NONE",
     ("nmbc.runtime.safety", "nmbc.runtime._kernels"): "runtime18",
     ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",
 }

@@ -231,24 +231,25 @@ class _IdleSource:
 def _run(subject: Any, report: WarmupReport) -> None:
     import platform
 
-    from nmbc.runtime import components
+    from nmbc.runtime import stages
+    from nmbc.runtime.actuator import build_actuator
     from nmbc.runtime.clock import MonotonicClock
     from nmbc.runtime.loop import LoopConfig, RealtimeLoop
 
-    model = components.build_model(subject)  # the stepper; compiles its frame (try_step)
+    model = stages.build_model(subject)  # the stepper; compiles its frame (try_step)
     rate = 1000.0
     dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle")) or model.dof_names[:1]
-    assistance = components.build_assistance(
+    assistance = stages.build_assistance(
         dofs, support_ratio=0.0, limit=40.0, rate_limit=1000.0, period=1.0 / rate
     )
     actuator = None
     try:
-        actuator = components.build_actuator(dofs, period=1.0 / rate)
+        actuator = build_actuator(dofs, period=1.0 / rate)
     except (MissingExtraError, ImportError) as exc:  # --simulate-actuator needs the extra
         report.skipped["run: simulated actuator"] = str(exc)
     emg_rate = 1000.0
     for kind in ("raw", "envelope"):
-        stage = components.build_emg_stage(subject, model.channel_names, emg_rate, kind)
+        stage = stages.build_emg_stage(subject, model.channel_names, emg_rate, kind)
         stage.process(np.zeros((4, len(model.channel_names))))
     coords = tuple(dict.fromkeys([*model.coordinate_names, *dofs]))
     compiled = platform.machine().lower() in ("x86_64", "amd64")

@@ -13,17 +13,19 @@
 See ``docs/control.md``.
 """
 
+from typing import Any
+
 from nmbc._lazy import exports
 
-__getattr__, __dir__, __all__ = exports(
+_getattr, __dir__, __all__ = exports(
     globals(),
     {
         ".assistance": (
             "Assistance",
+            "AssistanceFault",
             "AssistanceParams",
             "AssistanceState",
             "BilateralAssistance",
-            "Fault",
         ),
         ".band_rule": ("BandRule", "band_scale"),
         ".config": (
@@ -52,3 +54,12 @@ __getattr__, __dir__, __all__ = exports(
         ),
     },
 )
+
+
+def __getattr__(name: str) -> Any:
+    # Deprecated names (renamed by issue 18: they collided with nmbc.runtime's).
+    if name == "Fault":
+        from nmbc.control import assistance
+
+        return assistance.__getattr__("Fault")
+    return _getattr(name)
