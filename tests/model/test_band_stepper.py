@@ -26,14 +26,20 @@ def _member(base: Subject, strength: float, delay: float) -> Subject:
     return Subject.from_dict(raw, base.path)
 
 
-@pytest.fixture(scope="module")
-def ensemble() -> Subject:
+def generic_ensemble() -> Subject:
+    """Three members of the shipped generic subject (strengths, a delay) with a stored model
+    error on the right ankle (also used by tests/runtime/test_band_session.py)."""
     g = generic_subject()
     members = [_member(g, 1.0, 0.0), _member(g, 1.25, 0.02), _member(g, 0.8, 0.01)]
     rng = np.random.default_rng(3)
     pred = rng.uniform(-80.0, 10.0, 2000)
     res = {"ankle_angle_r": fit_residual(pred, rng.normal(2.0 + 0.05 * pred, 4.0))}
     return ensemble_subject(members, seeds=[0, 1, 2], method="test", residual=res)
+
+
+@pytest.fixture(scope="module")
+def ensemble() -> Subject:
+    return generic_ensemble()
 
 
 def _walking(subject: Subject, n: int = 300) -> Trial:

@@ -192,6 +192,12 @@ def run_command(
     resolve_timeout: float = typer.Option(
         5.0, "--resolve-timeout", help="Seconds to find each stream."
     ),
+    band_strictness: float = typer.Option(
+        1.0,
+        "--band-strictness",
+        help="Ensemble subjects: assist ratio × the band's bound nearest zero (1), scaled "
+        "by this factor; 0 assists the mean alone.",
+    ),
     json_out: bool = typer.Option(
         False, "--json", help="Print the loop report as JSON at the end."
     ),
@@ -240,6 +246,7 @@ OPTION_NAMES = {
     "emg_source_id": "--emg-source-id",
     "angle_source_id": "--angle-source-id",
     "duration": "--duration",
+    "band_strictness": "--band-strictness",
 }
 
 
@@ -273,6 +280,7 @@ def _run(
     cpu: int | None,
     command_path: str,
     resolve_timeout: float,
+    band_strictness: float,
     json_out: bool,
 ) -> None:
     """The body of ``nmbc run`` (see :func:`run_command`): a :class:`nmbc.runtime.Session`."""
@@ -306,6 +314,7 @@ def _run(
         cpu=cpu,
         command_path=command_path,
         resolve_timeout=resolve_timeout,
+        band_strictness=band_strictness,
         names=OPTION_NAMES,
     )
     session.check()  # every option, before the model is built and compiled

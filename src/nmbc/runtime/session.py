@@ -91,6 +91,10 @@ class Session:
         Outlets are ``PREFIX_torque_biological``, ``PREFIX_command``, ``PREFIX_actuator``.
     command_path
         ``"auto"`` (compiled when every stage allows it), ``"compiled"`` or ``"python"``.
+        An ensemble subject runs the Python path (its members are stepped from Python).
+    band_strictness, band_release_s
+        An ensemble subject's band-aware assistance (:mod:`nmbc.control.band_rule`): ``κ``
+        (0: assist the mean alone) and the release time in s.
     resolve_timeout
         Seconds to find each stream.
     exo_condition, name
@@ -166,8 +170,11 @@ class Session:
         aux_inputs: Sequence[AuxInput] = (),
         session_info: Mapping[str, Any] | None = None,
         names: Mapping[str, str] | None = None,
+        band_strictness: float = 1.0,
+        band_release_s: float = 0.5,
     ) -> None:
         self.subject = subject
+        self.band_strictness, self.band_release_s = band_strictness, band_release_s
         self.emg_stream, self.angle_stream = emg_stream, angle_stream
         self.support_ratio = support_ratio
         self.record = None if record is None else Path(record)
@@ -218,6 +225,8 @@ class Session:
         """Check every setting (no file is read): a :class:`~nmbc.errors.ConfigError` names the
         parameter (as :attr:`names` calls it) and the value."""
         self._range(self.support_ratio, 0.0, 1.0, "support_ratio")
+        self._range(self.band_strictness, 0.0, 10.0, "band_strictness")
+        self._range(self.band_release_s, 1e-3, 60.0, "band_release_s", " s")
         if self.command_path not in ("auto", "compiled", "python"):
             raise ConfigError(
                 f"{self._n('command_path')} must be auto, compiled or python, got "
@@ -320,13 +329,15 @@ class Session:
         # The stages first: without them there is nothing to run.
         subj = self._subject()
         model = self.model if self.model is not None else stages.build_model(subj)
-        dofs = self.assist or tuple(d for d in model.dof_names if d.startswith("ankle_angle"))
+        # An ensemble's model also publishes its band's bounds; only the plain DOFs are assisted.
+        model_dofs = tuple(getattr(model, "base_dof_names", model.dof_names))
+        dofs = self.assist or tuple(d for d in model_dofs if d.startswith("ankle_angle"))
         if not dofs:
             raise ConfigError(
-                f"no ankle among the model's degrees of freedom ({', '.join(model.dof_names)}); "
+                f"no ankle among the model's degrees of freedom ({', '.join(model_dofs)}); "
                 f"name the assisted ones with {self._n('assist')}"
             )
-        missing = [d for d in dofs if d not in model.dof_names]
+        missing = [d for d in dofs if d not in model_dofs]
         if missing:
             raise ConfigError(
                 f"{self._n('assist')}: {', '.join(missing)} not among the model's degrees of "
@@ -341,6 +352,16 @@ class Session:
             period=period,
             max_input_age=safety.watchdog_s,
         )
+        if isinstance(model, stages.EnsembleTorqueModel) and self.band_strictness > 0:
+            from nmbc.control.band_rule import BandRule
+
+            rule = BandRule(strictness=self.band_strictness, release_s=self.band_release_s)
+            assistance = stages.BandAwareAssistance(assistance, model, rule, period)
+            log.info(
+                "ensemble of %d: band-aware assistance (strictness %g, release %g s); the "
+                "Python command path steps every member",
+                model.n_members, self.band_strictness, self.band_release_s,
+            )  # fmt: skip
         act = self.actuator
         if act is None and self.simulate_actuator:
             act = actuator_mod.build_actuator(

@@ -22,8 +22,10 @@ from nmbc.errors import ConfigError
 
 __all__ = [
     "RAW_EMG_MIN_RATE_HZ",
+    "BandAwareAssistance",
     "ControlAssistance",
     "EmgStreamStage",
+    "EnsembleTorqueModel",
     "PassThroughStage",
     "build_assistance",
     "build_emg_stage",
@@ -124,11 +126,100 @@ def load_subject(path: str | PathLike[str]) -> Any:
     return load(path)
 
 
+class EnsembleTorqueModel:
+    """An ensemble subject's members stepped together, as a :class:`~nmbc.runtime.protocols.
+    TorqueModel` whose torques are the members' mean per DOF followed by the band's bounds.
+
+    :attr:`dof_names` is ``(*dofs, *dofs + "_band_lower", *dofs + "_band_upper")``, so the
+    biological-torque outlet publishes the band and the recording keeps it; the assistance
+    reads the mean columns by their plain names. :attr:`latest_band` holds the last frame's
+    ``(mean, lower, upper)`` per plain DOF (one tuple, replaced whole at each frame, so a reader
+    in another thread never sees a torn frame).
+    """
+
+    def __init__(self, stepper: Any) -> None:
+        self.stepper = stepper
+        self.channel_names = tuple(stepper.channel_names)
+        self.coordinate_names = tuple(stepper.coordinate_names)
+        self.base_dof_names = tuple(stepper.dof_names)
+        self.dof_names = (
+            *self.base_dof_names,
+            *(f"{d}_band_lower" for d in self.base_dof_names),
+            *(f"{d}_band_upper" for d in self.base_dof_names),
+        )
+        self.n_members = stepper.n_members
+        self.level = stepper.level
+        nan = np.full(len(self.base_dof_names), np.nan)
+        self.latest_band: tuple[np.ndarray, np.ndarray, np.ndarray] = (nan, nan, nan)
+
+    def step(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
+        """Every member one frame; returns ``[mean, lower, upper]`` concatenated, N·m."""
+        frame = self.stepper.step(excitations, angles, dt)
+        self.latest_band = (frame.mean, frame.lower, frame.upper)
+        return np.concatenate([frame.mean, frame.lower, frame.upper])
+
+
+class BandAwareAssistance:
+    """An assistance stage whose input is scaled by the band rule (:mod:`nmbc.control.
+    band_rule`): ``inner.step(s · τ̄)``, so the command is ``ratio · s · τ̄`` with the inner
+    stage's hard limit, rate limit and faults unchanged, and never above what the ratio alone
+    gives (``0 ≤ s ≤ 1``). ``s`` is taken from the model's :attr:`EnsembleTorqueModel.
+    latest_band` at every tick and released at most ``tick / release_s`` per tick.
+    """
+
+    def __init__(self, inner: Any, model: EnsembleTorqueModel, rule: Any, period: float) -> None:
+        self.inner = inner
+        self.model = model
+        self.rule = rule
+        self.period = float(period)
+        self.dof_names = tuple(inner.dof_names)
+        missing = [d for d in self.dof_names if d not in model.base_dof_names]
+        if missing:
+            raise ConfigError(f"band-aware assistance: {', '.join(missing)} not in the model")
+        self._cols = np.array([model.base_dof_names.index(d) for d in self.dof_names])
+        self.last_scale = np.zeros(len(self.dof_names))
+
+    def warm_up(self) -> None:
+        """The inner stage's warm-up (the rule is numpy, nothing to compile)."""
+        warm = getattr(self.inner, "warm_up", None)
+        if warm is not None:
+            warm()
+
+    def step(self, biological: np.ndarray, age: float) -> np.ndarray:
+        """Commands (N·m) for the mean torques of :attr:`dof_names`, ``age`` s old."""
+        mean, lower, upper = self.model.latest_band
+        c = self._cols
+        s = self.rule.scale(mean[c], lower[c], upper[c], self.period)
+        self.last_scale = s
+        scaled = np.where(np.isfinite(biological), s * biological, biological)
+        return self.inner.step(scaled, age)
+
+    def trip(self, cause: str) -> None:
+        """Latch an external fault on the inner stage."""
+        self.inner.trip(cause)
+
+    def reset(self) -> None:
+        """Clear the inner stage's faults and the rule's release state."""
+        self.inner.reset()
+        self.rule.reset()
+
+    @property
+    def faulted(self) -> bool:
+        """The inner stage's own fault (the rule never faults)."""
+        return bool(getattr(self.inner, "faulted", False))
+
+    @property
+    def fault_reason(self) -> str:
+        """The inner stage's fault, for people."""
+        return str(getattr(self.inner, "fault_reason", ""))
+
+
 def build_model(subject: Any) -> Any:
     """The model's streaming stepper, as a :class:`~nmbc.runtime.protocols.TorqueModel`.
 
     ``EmgDrivenModel(subject).stepper()``, its tendons checked at the neutral pose and its
-    kernels compiled (a frame computed and not committed).
+    kernels compiled (a frame computed and not committed). An ensemble subject (more than one
+    member) gives an :class:`EnsembleTorqueModel` (every member, the mean and the band).
     """
     from nmbc.io.trial import Signals
     from nmbc.model.emgdriven import EmgDrivenModel
@@ -138,6 +229,17 @@ def build_model(subject: Any) -> Any:
     # unit at the trial's poses; live there is no trial: the neutral pose.
     names = tuple(model.coordinate_names)
     model.kinematics(Signals(names, np.zeros((1, len(names))), "the neutral pose"))
+    if getattr(subject, "n_members", 1) > 1:
+        from nmbc.model.band_stepper import EnsembleStepper
+
+        for member in subject.members()[1:]:
+            EmgDrivenModel(member).kinematics(
+                Signals(names, np.zeros((1, len(names))), "the neutral pose")
+            )
+        ens = EnsembleStepper(subject)
+        for st in ens.steppers:
+            st.try_step(np.zeros(len(st.channel_names)), np.zeros(len(st.coordinate_names)), 0.01)
+        return EnsembleTorqueModel(ens)
     stepper = model.stepper()
     stepper.try_step(
         np.zeros(len(stepper.channel_names)), np.zeros(len(stepper.coordinate_names)), 0.01
