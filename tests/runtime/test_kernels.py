@@ -117,6 +117,7 @@ def test_crc32_rows_is_zlib_crc32(size):
     rows = rng.integers(0, 256, (300, size), dtype=np.uint8)
     rows[0] = 0
     rows[1] = 255
+    rows.setflags(write=False)  # as the reader passes them (np.frombuffer of the file's bytes)
     for n_bytes in sorted({0, 1, max(size - 5, 0), size - 1 if size > 1 else 0, size}):
         out = np.zeros(rows.shape[0], dtype=np.uint32)
         K._crc32_rows(rows, n_bytes, K.CRC_TABLES, out)
