@@ -791,6 +791,9 @@ class ModelStepper:
     min_dt
         Smallest frame step expected, s; sizes the excitation history that the
         electromechanical delays read from.
+    history_size
+        Excitation history samples to hold at least (default: what ``min_dt`` and the longest
+        delay need); room for a longer delay that :meth:`swap_subject` may bring.
     stiffness
         Also compute each unit's stiffness (``StepOutput.mtu_stiffness``; NaN otherwise) and
         the joint stiffness (``StepOutput.joint_stiffness``, :meth:`joint_stiffness`; the
@@ -798,9 +801,15 @@ class ModelStepper:
     """
 
     def __init__(
-        self, model: EmgDrivenModel, min_dt: float = 5e-4, stiffness: bool = False
+        self,
+        model: EmgDrivenModel,
+        min_dt: float = 5e-4,
+        stiffness: bool = False,
+        *,
+        history_size: int | None = None,
     ) -> None:
         self.model = model
+        self._min_dt = float(min_dt)
         geo = model.geometry
         packed = model._packed(stiffness=stiffness)
         self._P, self._opts, self._sets, (self._bx, self._cf, self._sz) = packed
@@ -814,7 +823,7 @@ class ModelStepper:
         self._n_channels = n_ch
         self._n_coords = n_c
         max_delay = float(self._P[kern.P_DELAY].max())
-        size = max(4, math.ceil(max_delay / min_dt) + 3)
+        size = max(4, math.ceil(max_delay / min_dt) + 3, int(history_size or 0))
         nb = self._bx.shape[1]
         emg = model.subject.data.emg
         clip = (1 if emg.below_zero == "clip" else 0) | (2 if emg.above_one == "clip" else 0)
@@ -871,6 +880,7 @@ class ModelStepper:
         views[kern.H_I_DOF][:] = model._dof_coord
         views[kern.H_I_MASK][:] = model.subject.dof_mask()
         views[kern.H_I_CLIP][0] = clip
+        self._views = views
         self._floor = views[kern.H_F_FLOOR]
         self._floor_on = emg.floor_rise is not None
         self._floor[0] = np.nan  # no committed frame yet: the first one starts the floor
@@ -1053,6 +1063,96 @@ class ModelStepper:
             m = mask[:, j]
             out[j] = np.sum((k * r * r - force * dr)[m])
         return out
+
+    #: Blocks of the packed buffers that hold parameters (copied by :meth:`swap_subject`).
+    _PARAM_F = (kern.H_F_INVMVC, kern.H_F_W, kern.H_F_P, kern.H_F_SETS, kern.H_F_BX, kern.H_F_CF)
+    _PARAM_I = (kern.H_I_OPTS, kern.H_I_SZ, kern.H_I_CLIP)
+    #: Blocks that must agree between the two models (same muscles, DOFs and geometry rows).
+    _SAME_I = (kern.H_I_GIDX, kern.H_I_DOF, kern.H_I_MASK)
+
+    def swap_subject(self, model: EmgDrivenModel) -> None:
+        """Run on ``model``'s parameters from the next frame on (a hot swap, at a frame boundary).
+
+        ``model`` must have the same muscles, EMG channels, DOFs and geometry coordinates (a
+        recalibration of the same subject) and the same model options (tendon, activation
+        mode, CEINMS switches). Its parameters are written into this stepper's own buffers,
+        in place, so the compiled runtime path (:meth:`compiled_parts`) keeps stepping the
+        same arrays.
+
+        State-carry rule
+        ----------------
+        * kept: the committed time, the excitation history the electromechanical delays read
+          (muscle excitations do not depend on the calibrated parameters) and the EMG floor;
+        * restarted, as at a stepper's first frame: the muscle states (neural recursion seeded
+          with the current excitation, i.e. at steady state; the fibre length solved at the
+          new parameters' equilibrium without a previous length, so no velocity spike from a
+          fibre length that belonged to the old optimal and tendon slack lengths) and the
+          CEINMS fibre-length trace.
+
+        So the frame after the swap equals a new stepper of ``model`` that holds the old
+        stepper's excitation history and floor (``reset`` with them and zero muscle state),
+        and the output converges to that of a stepper of ``model`` fed the whole history as
+        the recursion and fibre-velocity memories fade (exponentially: below 1e-6 of the peak
+        torque within ~0.5 s on a walking pattern; the frame of the swap itself may differ by
+        a few % of the peak from that history-fed stepper, which the runtime's rate limit and
+        estimate-jump gate absorb).
+
+        Raises
+        ------
+        ConfigError
+            A frame was tried and not committed (not at a frame boundary), or the models
+            differ in structure or options (named), or ``model``'s delays need more excitation
+            history than this stepper holds (build it with a larger ``history_size``).
+        """
+        if self._pending is not None:
+            raise ConfigError(
+                "swap_subject() between try_step() and commit(): not at a frame boundary"
+            )
+        new = ModelStepper(model, min_dt=self._min_dt, stiffness=self._stiffness,
+                           history_size=self._hist_t.shape[0])  # fmt: skip
+        for what, a, b in (
+            ("muscles", self.model.muscle_names, model.muscle_names),
+            ("EMG channels", self.model.channel_names, model.channel_names),
+            ("DOFs", self.model.dof_names, model.dof_names),
+            ("coordinates", self.coordinate_names, new.coordinate_names),
+        ):
+            if tuple(a) != tuple(b):
+                raise ConfigError(
+                    f"swap_subject: the new subject's {what} ({', '.join(b)}) differ from the "
+                    f"running model's ({', '.join(a)})"
+                )
+        if new._hist_t.shape != self._hist_t.shape:
+            raise ConfigError(
+                f"swap_subject: the new subject's delays need {new._hist_t.shape[0]} excitation "
+                f"history samples, the running stepper holds {self._hist_t.shape[0]} (build it "
+                "with a larger history_size)"
+            )
+        names = ("tendon", "tendon_curve", "ceinms", "activation", "stiffness")
+        for k, name in enumerate(names):
+            if int(new._opts[k]) != int(self._opts[k]):
+                raise ConfigError(
+                    f"swap_subject: model option '{name}' differs ({int(self._opts[k])} running, "
+                    f"{int(new._opts[k])} new): swaps keep the model's options"
+                )
+        for key in self._PARAM_F + self._PARAM_I + self._SAME_I:
+            if self._views[key].shape != new._views[key].shape:
+                raise ConfigError(f"swap_subject: packed block {key} has another shape")
+        for key in self._SAME_I:
+            if not np.array_equal(self._views[key], new._views[key]):
+                raise ConfigError("swap_subject: the DOF-muscle map or geometry rows differ")
+        for key in self._PARAM_F + self._PARAM_I:
+            self._views[key][...] = new._views[key]
+        self._floor[2] = new._floor[2]
+        self._floor_on = new._floor_on
+        self._P, self._opts, self._sets = new._P, new._opts, new._sets
+        self._bx, self._cf, self._sz = new._bx, new._cf, new._sz
+        # The state-carry rule: muscle states and the trace restart; history and floor stay.
+        self._S[...] = 0.0
+        self._S_new[...] = 0.0
+        self._tr_t[...] = 0.0
+        self._tr_l[...] = 0.0
+        self._ring[kern.R_TIME_COUNT] = 0
+        self.model = model
 
     @property
     def state(self) -> ModelState:
