@@ -43,6 +43,8 @@ __all__ = [
     "dask_client",
     "raise_failed",
     "run_tasks",
+    "submit_task",
+    "task_outcome",
 ]
 
 log = logging.getLogger(__name__)
@@ -404,6 +406,44 @@ def run_tasks(
         if on_done is not None:
             on_done(i, out)
     return [r for r in results if r is not None]
+
+
+def submit_task(client: Any, task: Task, numba_threads: int = 1) -> Any:
+    """Submit one task without waiting (a :class:`distributed.Future`; see :func:`task_outcome`).
+
+    For work that runs beside a caller that must not block (online calibration): the caller
+    checks ``future.done()`` and collects the outcome when it is.
+    """
+    _require()
+    key = f"nmbc-{_slug(task.label)}-{uuid.uuid4().hex[:8]}"
+    return client.submit(_execute, task.fn, task.args, task.kwargs, numba_threads, key=key,
+                         pure=False)  # fmt: skip
+
+
+def task_outcome(future: Any, label: str) -> TaskOutcome:
+    """The :class:`TaskOutcome` of a finished :func:`submit_task` future (its errors as data)."""
+    if future.status == "finished":
+        raw = future.result()
+    else:
+        exc = future.exception()
+        name = type(exc).__name__
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else name
+        raw = {"ok": False, "error": text, "type": name, "exit_code": 1, "lost": True}
+    future.release()
+    for name, text in raw.get("warnings", ()):
+        logging.getLogger(name).warning("%s", text)
+    return TaskOutcome(
+        label=label,
+        ok=bool(raw["ok"]),
+        value=raw.get("value"),
+        error=raw.get("error"),
+        error_type=raw.get("type"),
+        exit_code=int(raw.get("exit_code", 0)),
+        retried=bool(raw.get("lost")),
+        worker=raw.get("worker"),
+        seconds=float(raw.get("seconds", 0.0)),
+        details=raw.get("details", ""),
+    )
 
 
 def raise_failed(outcomes: Sequence[TaskOutcome], what: str) -> None:

@@ -1,0 +1,788 @@
+"""Online calibration: calibrate from live frames while the person walks in transparent mode.
+
+``OnlineCalibrator(subject, emg_names, angle_names, torque_names, settings)`` is fed
+time-aligned frames (EMG envelopes, joint angles in rad, inverse-dynamics torques in N·m) by
+:meth:`~OnlineCalibrator.push` from any thread, cheaply (a row written into a preallocated
+ring under a lock held for that row only). Its bookkeeping, :meth:`~OnlineCalibrator.poll`
+(from its own thread with ``start(background=True)``, or called by the owner), never runs a
+calibration itself: it
+
+1. segments the buffered frames into gait cycles (heel strikes from the knee angle of the
+   fitted DOF's leg, :func:`nmbc.calibration.plots.gait_cycles`, as the ensembles and the
+   figures do);
+2. once the last ``calibration_window`` s hold ``min_cycles`` complete cycles (and
+   ``recalibrate_after`` s of new frames since the last fit), submits **the existing
+   calibration** (:class:`~nmbc.calibration.calibrator.Calibrator` with the settings an offline
+   ``nmbc calibrate`` uses: the same objective, spike and heel-strike rules; the evaluation
+   budget ``calibration_budget``) on those frames to a Dask worker process
+   (:func:`nmbc.distributed.submit_task`; a LocalCluster by default, as ``calibrate
+   --ensemble``);
+3. **validates** each candidate on the ``holdout_cycles`` most recent complete cycles that
+   start after its fit window (it waits for them), against the current subject on the same
+   frames, again on a worker: R² per DOF with calibration's exclusion rules
+   (:func:`nmbc.calibration.validation.rule_scores`), both models simulated from
+   ``VALIDATION_LEAD_S`` before the first held-out cycle. The candidate is **accepted only if
+   its mean held-out R² beats the current subject's** there (and every DOF's R² is finite);
+4. hands an accepted subject to the owner (:meth:`~OnlineCalibrator.take_accepted`, a cheap
+   non-blocking call the loop makes at a frame boundary; it then calls
+   :meth:`nmbc.model.emgdriven.ModelStepper.swap_subject`).
+
+Each calibration starts from the current subject (``warm_start``, default) or from the
+starting one. Every candidate is recorded (:attr:`OnlineCalibrator.history_`).
+
+Transparent mode may end (:attr:`OnlineStatus.may_assist`) once a candidate has been accepted
+and either the operator confirmed (:meth:`~OnlineCalibrator.confirm`) or, with
+``auto_assist``, the accepted candidate's held-out R² reaches ``auto_assist_threshold`` on
+every fitted DOF.
+
+Bad input: torque names without a fitted DOF (a :class:`ConfigError` naming it at
+:meth:`~OnlineCalibrator.start`), a frame given as a mapping without a fitted DOF's torque
+(a :class:`DataError` naming it), a torque stream that goes silent for ``torque_timeout`` s of
+stream time (the calibration pauses and :meth:`~OnlineCalibrator.status` says why; it resumes
+when torque comes back). Stream time is the frames' own time stamps, so a replay at any speed,
+or a test's simulated clock, behaves as the live stream.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+import time as _time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nmbc.errors import ConfigError, DataError, NotCalibratedError
+
+__all__ = [
+    "VALIDATION_LEAD_S",
+    "CandidateRecord",
+    "OnlineCalibrator",
+    "OnlineSettings",
+    "OnlineStatus",
+]
+
+log = logging.getLogger(__name__)
+
+#: Seconds simulated before the first held-out cycle when a candidate is validated (the
+#: activation, fibre and EMG-floor states settle; these frames are not scored).
+VALIDATION_LEAD_S = 2.0
+
+#: Extra seconds the ring holds beyond the calibration window (held-out cycles, lead).
+BUFFER_MARGIN_S = 60.0
+
+
+@dataclass(frozen=True)
+class OnlineSettings:
+    """How an :class:`OnlineCalibrator` calibrates (no learned state here).
+
+    Attributes
+    ----------
+    calibration
+        The calibration settings (:class:`~nmbc.calibration.calibrator.CalibrationSettings`;
+        default: what ``nmbc calibrate`` uses). Its evaluation cap is replaced by
+        ``calibration_budget``.
+    calibration_window
+        Most recent stream time a fit uses, s.
+    calibration_budget
+        Objective evaluations per candidate.
+    min_cycles
+        Complete gait cycles the window must hold before a fit.
+    holdout_cycles
+        Cycles after a fit window that validate its candidate.
+    recalibrate_after
+        Stream time between the end of one fit window and the next fit, s.
+    torque_timeout
+        Stream time without a finite torque of every fitted DOF after which the calibration
+        pauses, s.
+    sample_rate
+        Frames are kept at most at this rate, Hz (the loop may push every tick).
+    auto_assist
+        End transparent mode without the operator once the threshold is reached.
+    auto_assist_threshold
+        Held-out R² (every fitted DOF) of the accepted candidate that allows ``auto_assist``.
+    warm_start
+        Start each calibration from the current subject (else from the starting subject).
+    workers
+        Worker processes of the local Dask cluster (``None``: one per core); not used with a
+        given client or scheduler.
+    scheduler
+        A running Dask scheduler's address instead of a local cluster.
+    poll_interval
+        Seconds between bookkeeping passes of the background thread.
+    """
+
+    calibration: Any = None
+    calibration_window: float = 60.0
+    calibration_budget: int = 2000
+    min_cycles: int = 8
+    holdout_cycles: int = 3
+    recalibrate_after: float = 15.0
+    torque_timeout: float = 0.5
+    sample_rate: float = 100.0
+    auto_assist: bool = False
+    auto_assist_threshold: float = 0.85
+    warm_start: bool = True
+    workers: int | None = None
+    scheduler: str | None = None
+    poll_interval: float = 0.25
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first bad setting."""
+
+        def positive(name: str, value: float) -> None:
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"online calibration setting '{name}' must be > 0, got {value!r}")
+
+        for name in ("calibration_window", "recalibrate_after", "torque_timeout", "sample_rate",
+                     "poll_interval"):  # fmt: skip
+            positive(name, getattr(self, name))
+        for name in ("calibration_budget", "min_cycles", "holdout_cycles"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                raise ConfigError(
+                    f"online calibration setting '{name}' must be a whole number >= 1, got {v!r}"
+                )
+        t = self.auto_assist_threshold
+        if not (math.isfinite(t) and 0 < t <= 1):
+            raise ConfigError(
+                f"online calibration setting 'auto_assist_threshold' must be in (0, 1], got {t!r}"
+            )
+
+    def calibration_settings(self) -> Any:
+        """The calibration settings with the budget applied."""
+        from nmbc.calibration.calibrator import CalibrationSettings, with_budget
+
+        return with_budget(self.calibration or CalibrationSettings(), int(self.calibration_budget))
+
+
+@dataclass(frozen=True)
+class CandidateRecord:
+    """One candidate parameter set and what became of it.
+
+    Attributes
+    ----------
+    index
+        0, 1, ... in submission order.
+    fit_window
+        ``(start, end)`` stream time of the frames it was fitted on, s.
+    holdout_window
+        ``(start, end)`` stream time of the cycles that validated it, s (``None``: not yet).
+    r2_candidate, r2_current
+        Held-out R² per DOF of the candidate and of the subject it would replace.
+    accepted
+        It replaced the current subject (``None``: not validated yet, or failed).
+    subject
+        The candidate subject.
+    n_evaluations, fit_seconds
+        Objective evaluations; wall time of the fit on its worker, s.
+    submitted_at, decided_at
+        Stream time of submission and of the decision, s.
+    error
+        The failure message of the fit or the validation.
+    """
+
+    index: int
+    fit_window: tuple[float, float]
+    holdout_window: tuple[float, float] | None = None
+    r2_candidate: dict[str, float] = field(default_factory=dict)
+    r2_current: dict[str, float] = field(default_factory=dict)
+    accepted: bool | None = None
+    subject: Any = None
+    n_evaluations: int = 0
+    fit_seconds: float = 0.0
+    submitted_at: float = math.nan
+    decided_at: float = math.nan
+    error: str = ""
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready (no subject)."""
+        return {
+            "index": self.index,
+            "fit_window_s": list(self.fit_window),
+            "holdout_window_s": None if self.holdout_window is None else list(self.holdout_window),
+            "r2_candidate": dict(self.r2_candidate),
+            "r2_current": dict(self.r2_current),
+            "accepted": self.accepted,
+            "evaluations": self.n_evaluations,
+            "fit_seconds": self.fit_seconds,
+            "submitted_at_s": self.submitted_at,
+            "decided_at_s": self.decided_at,
+            "error": self.error,
+        }
+
+
+@dataclass(frozen=True)
+class OnlineStatus:
+    """What :meth:`OnlineCalibrator.status` returns (one status line's worth).
+
+    Attributes
+    ----------
+    state
+        ``"collecting"`` (too few cycles yet, or waiting for ``recalibrate_after``),
+        ``"calibrating"`` (a fit runs on a worker), ``"validating"`` (waiting for held-out
+        cycles or scoring them), ``"paused"``, ``"failed"`` or ``"stopped"``.
+    reason
+        Why (for ``paused`` and ``failed``: what to fix), else a short description.
+    frames, cycles
+        Frames held; complete gait cycles in the calibration window.
+    stream_time
+        Time stamp of the latest frame, s.
+    calibrating, paused
+        A fit or validation is in flight; no new fit starts (``reason`` says why).
+    last_heldout_r2
+        The last validated candidate's held-out R² per DOF (empty before).
+    accepted, rejected
+        Candidates accepted and rejected so far.
+    may_assist
+        Transparent mode may end (module docstring).
+    """
+
+    state: str
+    reason: str
+    frames: int
+    cycles: int
+    stream_time: float
+    calibrating: bool
+    paused: bool
+    last_heldout_r2: dict[str, float]
+    accepted: int
+    rejected: int
+    may_assist: bool
+
+    def line(self) -> str:
+        """One status line."""
+        r2 = ", ".join(f"{d} {v:.3f}" for d, v in self.last_heldout_r2.items()) or "-"
+        return (
+            f"online calibration: {self.state} ({self.reason}); {self.cycles} cycles; held-out "
+            f"R² {r2}; accepted {self.accepted}, rejected {self.rejected}"
+            + ("; assistance may start" if self.may_assist else "")
+        )
+
+
+def _dof_name(label: str) -> str:
+    """``ankle_angle_r_moment`` (id.sto) → ``ankle_angle_r``."""
+    for suffix in ("_moment", "_force"):
+        if label.endswith(suffix):
+            return label[: -len(suffix)]
+    return label
+
+
+# ----------------------------------------------------------------------------------------------
+# Work that runs on a Dask worker (module-level: importable there)
+
+
+def _fit_candidate(settings: Any, geometry: Any, subject: Any, trial: Any) -> dict[str, Any]:
+    """One candidate: the ordinary calibration on the window's frames."""
+    from nmbc.calibration.calibrator import Calibrator
+
+    res = Calibrator(settings, geometry=geometry).fit(subject, [trial])
+    return {"subject": res.subject, "evaluations": int(res.n_evaluations),
+            "objective": float(res.objective)}  # fmt: skip
+
+
+def _score_subjects(
+    geometry: Any, subjects: Sequence[Any], trial: Any, first: int, dofs: Sequence[str],
+    objective: Any,
+) -> list[dict[str, float]]:  # fmt: skip
+    """Held-out R² per DOF of each subject: simulated over ``trial``, scored from frame
+    ``first`` on with calibration's exclusion rules."""
+    from dataclasses import replace
+
+    from nmbc.calibration.validation import rule_scores
+    from nmbc.io.trial import Signals
+    from nmbc.model.emgdriven import EmgDrivenModel
+
+    def part(sig: Any) -> Any:
+        return None if sig is None else Signals(sig.names, sig.values[first:], sig.source)
+
+    held = replace(trial, time=trial.time[first:], emg=part(trial.emg), angles=part(trial.angles),
+                   torques=part(trial.torques), grf=part(trial.grf))  # fmt: skip
+    out = []
+    for s in subjects:
+        est = EmgDrivenModel(s, geometry=geometry).estimate(trial)
+        scores = rule_scores(held, {d: est.torques[d][first:] for d in dofs}, objective)
+        out.append({d: float(scores[d]["r2"]) for d in dofs})
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+class OnlineCalibrator:
+    """Calibrate a subject from live frames in the background (module docstring).
+
+    Parameters
+    ----------
+    subject
+        The starting subject (path or :class:`~nmbc.model.subject.Subject`): what the loop
+        runs in transparent mode.
+    emg_names, angle_names
+        Column order of :meth:`push`'s ``emg`` (channel names) and ``angles`` (coordinates).
+    torque_names
+        Column order of ``torques`` (DOF names, or id.sto labels such as
+        ``ankle_angle_r_moment``).
+    settings
+        :class:`OnlineSettings` (defaults if omitted).
+    grf_names
+        Column order of ``grf`` (``ground_force_vy``...): with ground reaction forces the
+        heel-strike rule applies as offline.
+    client
+        A :class:`distributed.Client` to submit to (``None``: :func:`nmbc.distributed.
+        dask_client` with the settings' ``scheduler``/``workers``, opened by :meth:`start`).
+    geometry
+        A geometry object instead of the subject's geometry file (tests).
+
+    Attributes
+    ----------
+    subject_
+        The current subject (the starting one until a candidate is accepted).
+    history_
+        Every :class:`CandidateRecord`, in submission order.
+    dofs_
+        The fitted DOFs.
+    """
+
+    def __init__(
+        self,
+        subject: Any,
+        emg_names: Sequence[str],
+        angle_names: Sequence[str],
+        torque_names: Sequence[str],
+        settings: OnlineSettings | None = None,
+        *,
+        grf_names: Sequence[str] | None = None,
+        client: Any = None,
+        geometry: Any = None,
+    ) -> None:
+        self.subject = subject
+        self.emg_names = emg_names
+        self.angle_names = angle_names
+        self.torque_names = torque_names
+        self.settings = settings
+        self.grf_names = grf_names
+        self.client = client
+        self.geometry = geometry
+
+    # -- set-up ------------------------------------------------------------------------------
+
+    def start(self, background: bool = False) -> OnlineCalibrator:
+        """Check the names, allocate the buffer, open the Dask client; with ``background`` run
+        :meth:`poll` every ``poll_interval`` s in a thread of its own. Returns ``self``.
+
+        Raises
+        ------
+        ConfigError
+            A bad setting, a fitted DOF without a torque column (named), a channel or
+            coordinate the model needs that the streams do not carry (named).
+        """
+        from nmbc.model.emgdriven import EmgDrivenModel
+        from nmbc.model.subject import Subject, load_subject
+
+        s = self.settings or OnlineSettings()
+        s.validate()
+        self._s = s
+        self._cal = s.calibration_settings()
+        self._cal.annealing.validate()
+        full = self.subject if isinstance(self.subject, Subject) else load_subject(self.subject)
+        self._emg_names = tuple(self.emg_names)
+        self._angle_names = tuple(self.angle_names)
+        self._torque_dofs = tuple(_dof_name(n) for n in self.torque_names)
+        self._grf_names = tuple(self.grf_names) if self.grf_names is not None else None
+        if self._cal.dofs is not None:
+            dofs = list(self._cal.dofs)
+        else:
+            dofs = [d for d in full.dof_names if d in self._torque_dofs]
+            if not dofs:
+                raise ConfigError(
+                    f"the torque stream ({', '.join(self.torque_names)}) has none of the "
+                    f"subject's DOFs ({', '.join(full.dof_names)}): nothing to calibrate"
+                )
+        for d in dofs:
+            if d not in self._torque_dofs:
+                raise ConfigError(
+                    f"the torque stream has no torque for fitted DOF '{d}' (expected a channel "
+                    f"'{d}_moment'; it carries {', '.join(self.torque_names)})"
+                )
+        self.dofs_ = tuple(dofs)
+        self._dof_cols = np.array([self._torque_dofs.index(d) for d in dofs], dtype=np.int64)
+        model = EmgDrivenModel(full, geometry=self.geometry)
+        for ch in model.channel_names:
+            if ch not in self._emg_names:
+                raise ConfigError(f"the EMG stream has no channel '{ch}' the subject needs")
+        for c in model.geometry.coordinate_names:
+            if c not in self._angle_names:
+                raise ConfigError(f"the angle stream has no coordinate '{c}' the geometry needs")
+        if not any(c.startswith("knee_angle_") for c in self._angle_names):
+            log.warning("no knee angle in the angle stream: no gait cycles, no calibration")
+        self._start_subject = full
+        self.subject_ = full
+        self.history_: list[CandidateRecord] = []
+        n_e, n_a, n_t = len(self._emg_names), len(self._angle_names), len(self._torque_dofs)
+        n_g = 0 if self._grf_names is None else len(self._grf_names)
+        cap = math.ceil((s.calibration_window + BUFFER_MARGIN_S) * s.sample_rate) + 16
+        self._cap = cap
+        self._t = np.full(cap, np.nan)
+        self._emg = np.zeros((cap, n_e))
+        self._ang = np.zeros((cap, n_a))
+        self._tq = np.full((cap, n_t), np.nan)
+        self._grf = np.zeros((cap, n_g)) if n_g else None
+        self._count = 0
+        self._last_t = -math.inf
+        self._last_torque_t = -math.inf
+        self._lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._fit: tuple[Any, CandidateRecord] | None = None
+        self._waiting: CandidateRecord | None = None
+        self._scoring: tuple[Any, CandidateRecord] | None = None
+        self._last_fit_end = -math.inf
+        self._accepted_pending: Any = None
+        self._confirmed = False
+        self._failed = ""
+        self._paused = ""
+        self._cycles = 0
+        self._stopped = False
+        self._exit = contextlib.ExitStack()
+        if self.client is not None:
+            self._client, self._threads = self.client, 1
+        else:
+            from nmbc import distributed as dd
+
+            c, info = self._exit.enter_context(
+                dd.dask_client(s.scheduler, s.workers, numba_threads=1)
+            )
+            self._client, self._threads = c, info.numba_threads
+        self._thread: threading.Thread | None = None
+        self._stop_event = threading.Event()
+        if background:
+            self._thread = threading.Thread(target=self._run, name="nmbc-online-cal", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the background thread, cancel work in flight and close the client it opened."""
+        if getattr(self, "_exit", None) is None:
+            return
+        self._stop_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        for item in (self._fit, self._scoring):
+            if item is not None:
+                with contextlib.suppress(Exception):
+                    item[0].cancel()
+        self._fit = self._scoring = None
+        self._stopped = True
+        self._exit.close()
+
+    def __enter__(self) -> OnlineCalibrator:
+        if getattr(self, "_exit", None) is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _run(self) -> None:
+        while not self._stop_event.wait(self._s.poll_interval):
+            try:
+                self.poll()
+            except Exception as exc:  # the loop must not die of the calibrator
+                log.exception("online calibration bookkeeping failed")
+                self._failed = f"bookkeeping failed: {exc}"
+
+    # -- the caller's side (cheap) -----------------------------------------------------------
+
+    def push(
+        self,
+        time: float,
+        emg: np.ndarray,
+        angles: np.ndarray,
+        torques: np.ndarray | Mapping[str, float] | None = None,
+        grf: np.ndarray | None = None,
+    ) -> None:
+        """Add one frame (stream time ``time`` s; ``emg`` as ``emg_names``; ``angles`` in rad as
+        ``angle_names``; ``torques`` N·m as ``torque_names`` or a mapping by DOF or id.sto
+        label, ``None`` when no torque sample came with this frame; ``grf`` N as
+        ``grf_names``). Frames closer than ``1 / sample_rate`` to the last kept one are
+        skipped. Never waits for the calibration.
+
+        Raises
+        ------
+        DataError
+            A mapping without a fitted DOF's torque (named), or wrong lengths.
+        NotCalibratedError
+            Before :meth:`start`.
+        """
+        if getattr(self, "_lock", None) is None:
+            raise NotCalibratedError("OnlineCalibrator.start() has not been run")
+        t = float(time)
+        if not (t - self._last_t >= 0.999 / self._s.sample_rate):
+            return
+        if isinstance(torques, Mapping):
+            row = np.full(len(self._torque_dofs), np.nan)
+            given = {_dof_name(k): v for k, v in torques.items()}
+            for d in self.dofs_:
+                if d not in given:
+                    raise DataError(
+                        f"torque frame at t={t:.3f} s has no torque for fitted DOF '{d}'",
+                        column=d,
+                    )
+            for j, d in enumerate(self._torque_dofs):
+                if d in given:
+                    row[j] = float(given[d])
+            torques = row
+        with self._lock:
+            i = self._count % self._cap
+            self._t[i] = t
+            self._emg[i] = emg
+            self._ang[i] = angles
+            if torques is None:
+                self._tq[i] = np.nan
+            else:
+                self._tq[i] = torques
+                if np.all(np.isfinite(self._tq[i, self._dof_cols])):
+                    self._last_torque_t = t
+            if self._grf is not None:
+                self._grf[i] = np.nan if grf is None else grf
+            self._count += 1
+            self._last_t = t
+
+    def take_accepted(self) -> Any:
+        """The subject accepted since the last call, or ``None`` (cheap; for the loop at a
+        frame boundary, which then swaps it into its stepper)."""
+        with self._state_lock:
+            s, self._accepted_pending = self._accepted_pending, None
+        return s
+
+    def confirm(self) -> None:
+        """The operator allows assistance once a candidate has been accepted."""
+        self._confirmed = True
+
+    # -- bookkeeping (not the caller's thread) ------------------------------------------------
+
+    def _snapshot(self, since: float) -> Any:
+        """The frames from stream time ``since`` on as a :class:`~nmbc.io.trial.Trial`."""
+        from nmbc.io.trial import Signals, Trial
+
+        for _ in range(5):
+            with self._lock:
+                n = self._count
+            lo = max(0, n - self._cap + 8)  # rows a concurrent push cannot reach soon
+            idx = np.arange(lo, n) % self._cap
+            t = self._t[idx]
+            keep = t >= since
+            idx, t = idx[keep], t[keep]
+            parts = (self._emg[idx], self._ang[idx], self._tq[idx],
+                     None if self._grf is None else self._grf[idx])  # fmt: skip
+            with self._lock:
+                overrun = self._count - lo > self._cap - 8
+            if not overrun:
+                break
+        else:  # pragma: no cover - only with a pusher far faster than sample_rate
+            raise DataError("online calibration: frames arrive faster than they can be copied")
+        emg, ang, tq, grf = parts
+        return Trial(
+            "online", t.copy(), Signals(self._emg_names, emg, "emg stream"),
+            Signals(self._angle_names, ang, "angle stream"),
+            Signals(self._torque_dofs, tq, "torque stream"),
+            None if grf is None else Signals(self._grf_names, grf, "grf stream"),
+            {"emg": "emg stream", "angles": "angle stream", "torques": "torque stream"},
+        )  # fmt: skip
+
+    def _cycles_in(self, trial: Any) -> tuple[np.ndarray, np.ndarray]:
+        from nmbc.calibration.plots import gait_cycles
+
+        if trial.n_frames < 10:
+            return np.empty(0), np.empty(0)
+        c = gait_cycles(trial.time, trial.angles, self.dofs_[0])
+        return (np.empty(0), np.empty(0)) if c is None else c
+
+    def poll(self) -> None:
+        """One bookkeeping pass: collect finished work, validate, start the next fit."""
+        from nmbc import distributed as dd
+
+        if self._stopped:
+            return
+        now = self._last_t
+        if not math.isfinite(now):
+            return
+        silent = now - self._last_torque_t
+        if silent > self._s.torque_timeout:
+            since = "never" if not math.isfinite(self._last_torque_t) else (
+                f"none since t={self._last_torque_t:.2f} s")  # fmt: skip
+            self._paused = (
+                f"torque stream silent for {silent:.1f} s ({since}; fitted DOFs "
+                f"{', '.join(self.dofs_)})" if math.isfinite(silent) else
+                f"no torque of {', '.join(self.dofs_)} received yet"
+            )  # fmt: skip
+        else:
+            self._paused = ""
+        # 1. A finished fit becomes a candidate waiting for held-out cycles.
+        if self._fit is not None and self._fit[0].done():
+            fut, rec = self._fit
+            self._fit = None
+            out = dd.task_outcome(fut, f"candidate {rec.index}")
+            if out.ok:
+                v = out.value
+                rec = _replace(
+                    rec, subject=v["subject"], n_evaluations=v["evaluations"],
+                    fit_seconds=out.seconds,
+                )  # fmt: skip
+                self._waiting = rec
+            else:
+                rec = _replace(rec, error=out.error or "failed", decided_at=now)
+                self._failed = f"calibration failed: {out.error}"
+            self._record(rec)
+        # 2. A finished validation decides.
+        if self._scoring is not None and self._scoring[0].done():
+            fut, rec = self._scoring
+            self._scoring = None
+            out = dd.task_outcome(fut, f"validation {rec.index}")
+            if out.ok:
+                cand, cur = out.value
+                ok = all(math.isfinite(v) for v in cand.values()) and (
+                    float(np.mean(list(cand.values()))) > float(np.nanmean(list(cur.values())))
+                    or not any(math.isfinite(v) for v in cur.values())
+                )
+                rec = _replace(rec, r2_candidate=cand, r2_current=cur, accepted=ok,
+                               decided_at=now)  # fmt: skip
+                if ok:
+                    with self._state_lock:
+                        self.subject_ = rec.subject
+                        self._accepted_pending = rec.subject
+                log.info("online calibration: candidate %d %s (held-out R² %s vs %s)",
+                         rec.index, "accepted" if ok else "rejected", cand, cur)  # fmt: skip
+            else:
+                rec = _replace(rec, error=out.error or "failed", decided_at=now)
+                self._failed = f"validation failed: {out.error}"
+            self._record(rec)
+        need_window = self._waiting is not None or (self._fit is None and self._scoring is None)
+        if not need_window or self._failed:
+            return
+        lead = VALIDATION_LEAD_S
+        since = now - max(self._s.calibration_window, lead) - 1.0
+        if self._waiting is not None:
+            since = min(since, self._waiting.fit_window[1] - lead)
+        trial = self._snapshot(since)
+        starts, ends = self._cycles_in(trial)
+        w0 = now - self._s.calibration_window
+        self._cycles = int(np.count_nonzero(starts >= w0))
+        # 3. A waiting candidate is scored once its held-out cycles are complete.
+        if self._waiting is not None and self._scoring is None:
+            if self._paused:  # held-out cycles without torque would score NaN
+                return
+            rec = self._waiting
+            after = starts >= rec.fit_window[1]
+            k = self._s.holdout_cycles
+            if int(after.sum()) >= k:
+                h0, h1 = float(starts[after][-k]), float(ends[after][-1])
+                sel = (trial.time >= h0 - lead) & (trial.time <= h1)
+                part = _window(trial, sel)
+                first = int(np.searchsorted(part.time, h0))
+                rec = _replace(rec, holdout_window=(h0, h1))
+                task = dd.Task(f"validate-{rec.index}", _score_subjects,
+                               (self.geometry, [rec.subject, self.subject_], part, first,
+                                self.dofs_, self._cal.objective))  # fmt: skip
+                self._scoring = (dd.submit_task(self._client, task, self._threads), rec)
+                self._waiting = None
+                self._record(rec)
+            return
+        # 4. Start the next fit.
+        if self._fit is not None or self._scoring is not None or self._paused:
+            return
+        if now - self._last_fit_end < self._s.recalibrate_after:
+            return
+        if self._cycles < self._s.min_cycles:
+            return
+        sel = trial.time >= w0
+        part = _window(trial, sel)
+        rec = CandidateRecord(len(self.history_), (float(part.time[0]), float(part.time[-1])),
+                              submitted_at=now)  # fmt: skip
+        start = self.subject_ if self._s.warm_start else self._start_subject
+        task = dd.Task(f"online-fit-{rec.index}", _fit_candidate,
+                       (self._cal, self.geometry, start, part))  # fmt: skip
+        self._fit = (dd.submit_task(self._client, task, self._threads), rec)
+        self._last_fit_end = rec.fit_window[1]
+        self.history_.append(rec)
+
+    def _record(self, rec: CandidateRecord) -> None:
+        self.history_[rec.index] = rec
+
+    def busy(self) -> bool:
+        """A fit or a validation is in flight on a worker."""
+        return self._fit is not None or self._scoring is not None
+
+    def wait(self, timeout: float = 600.0) -> None:
+        """Block until the work in flight is done and collected (tests, simulated time)."""
+        t0 = _time.monotonic()
+        while self.busy():
+            item = self._fit or self._scoring
+            with contextlib.suppress(Exception):
+                from distributed import wait
+
+                wait(item[0], timeout=max(0.1, timeout - (_time.monotonic() - t0)))
+            self.poll()
+            if _time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"online calibration still busy after {timeout:g} s")
+
+    def status(self) -> OnlineStatus:
+        """The status record (cheap)."""
+        if getattr(self, "_lock", None) is None:
+            raise NotCalibratedError("OnlineCalibrator.start() has not been run")
+        decided = [r for r in self.history_ if r.accepted is not None]
+        accepted = [r for r in decided if r.accepted]
+        last = decided[-1].r2_candidate if decided else {}
+        if self._stopped:
+            state, reason = "stopped", "closed"
+        elif self._failed:
+            state, reason = "failed", self._failed
+        elif self._fit is not None:
+            state, reason = "calibrating", f"candidate {self._fit[1].index} on a worker"
+        elif self._scoring is not None or self._waiting is not None:
+            rec = self._waiting or self._scoring[1]  # type: ignore[index]
+            state, reason = "validating", f"candidate {rec.index} on held-out cycles"
+        elif self._paused:
+            state, reason = "paused", self._paused
+        else:
+            state = "collecting"
+            reason = (
+                f"{self._cycles}/{self._s.min_cycles} cycles in the window"
+                if self._cycles < self._s.min_cycles else "waiting for new frames"
+            )  # fmt: skip
+        may = bool(accepted) and (
+            self._confirmed
+            or (
+                self._s.auto_assist
+                and all(
+                    v >= self._s.auto_assist_threshold for v in accepted[-1].r2_candidate.values()
+                )
+            )
+        )
+        return OnlineStatus(
+            state=state, reason=reason, frames=min(self._count, self._cap), cycles=self._cycles,
+            stream_time=self._last_t, calibrating=self.busy(), paused=bool(self._paused),
+            last_heldout_r2=dict(last), accepted=len(accepted),
+            rejected=len(decided) - len(accepted), may_assist=may,
+        )  # fmt: skip
+
+
+def _replace(rec: CandidateRecord, **kw: Any) -> CandidateRecord:
+    from dataclasses import replace
+
+    return replace(rec, **kw)
+
+
+def _window(trial: Any, sel: np.ndarray) -> Any:
+    from dataclasses import replace
+
+    from nmbc.io.trial import Signals
+
+    def part(sig: Any) -> Any:
+        return None if sig is None else Signals(sig.names, sig.values[sel], sig.source)
+
+    return replace(trial, time=trial.time[sel], emg=part(trial.emg), angles=part(trial.angles),
+                   torques=part(trial.torques), grf=part(trial.grf))  # fmt: skip
