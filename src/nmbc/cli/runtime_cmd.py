@@ -501,6 +501,9 @@ def replay_command(
     angle_units: str = typer.Option(
         "deg", "--angle-units", help="Units the angle stream carries: deg or rad."
     ),
+    torque_name: str | None = typer.Option(
+        None, "--torque-name", help="Inverse-dynamics stream name (default TRIAL_torques)."
+    ),
     loop: bool = typer.Option(False, "--loop", help="Start again at the end."),
     duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds."),
     json_out: bool = typer.Option(False, "--json", help="Print what was sent as JSON at the end."),
@@ -515,6 +518,8 @@ def replay_command(
     EMG (type EMG) and joint angles (type MoCap) are pushed frame by frame at the trial's rate
     times --speed, each with the trial's own time as its time stamp (shifted to now), with
     channel labels, units and the EMG processing (envelope/raw) in the stream description.
+    A trial with inverse dynamics (id.sto) also streams its torques (type Torque, labels as in
+    id.sto, e.g. ankle_angle_r_moment), for online calibration.
     """
     from nmbc.io.trial import load_trial
     from nmbc.runtime.replay import TrialReplayer
@@ -533,6 +538,7 @@ def replay_command(
         speed=speed,
         angle_units=angle_units,
         loop=loop,
+        torque_name=torque_name,
     )
     rep.open()
     if not json_out:
@@ -540,7 +546,13 @@ def replay_command(
             f"streaming {tr.name} ({tr.duration:.1f} s at {tr.rate:g} Hz, speed {speed:g}"
             f"{', looping' if loop else ''}): EMG '{rep.emg_name}' "
             f"({len(tr.emg.names)} channels, {rep.emg_processing}), angles '{rep.angle_name}' "
-            f"({len(rep.coordinates)} coordinates, {angle_units}). Ctrl-C stops.",
+            f"({len(rep.coordinates)} coordinates, {angle_units})"
+            + (
+                f", torques '{rep.torque_name}' ({len(rep.torque_labels)} channels)"
+                if rep.torque_labels is not None
+                else ""
+            )
+            + ". Ctrl-C stops.",
             highlight=False,
         )
     from nmbc.runtime.clock import realtime_priority
@@ -570,6 +582,7 @@ def replay_command(
                 "trial": tr.name,
                 "emg_stream": rep.emg_name,
                 "angle_stream": rep.angle_name,
+                "torque_stream": rep.torque_name if rep.torque_labels is not None else None,
                 **report.to_dict(),
             }
         )

@@ -1,7 +1,9 @@
 """Replay a recorded trial as LSL streams in real time: the test bench of ``nmbc run``.
 
 :class:`TrialReplayer` publishes a trial's EMG (type ``EMG``) and joint angles (type ``MoCap``)
-on two outlets with the channel labels, units and rate in the stream description, and pushes
+on two outlets, and its inverse-dynamics torques (``id.sto``, type ``Torque``; labels as in the
+file, e.g. ``ankle_angle_r_moment``, N·m, and ``pelvis_tx_force``, N) on a third when the trial
+has them, with the channel labels, units and rate in the stream description, and pushes
 frame ``i`` at ``start + (t_i − t_0) / speed`` with exactly that time stamp, so the time stamps are
 the trial's own times shifted (and scaled by ``1 / speed``) even when the machine is busy. The
 EMG outlet says in ``desc/nmbc/processing`` whether it carries envelopes (``emgFilt.sto``) or raw
@@ -68,6 +70,11 @@ class TrialReplayer:
         Loaded with :func:`nmbc.io.trial.load_trial` (angles in rad).
     emg_name, angle_name
         Stream names; ``<trial>_emg`` and ``<trial>_angles`` by default.
+    torque_name
+        Name of the inverse-dynamics stream (``<trial>_torques`` by default); published only
+        when the trial has torques and ``torques`` is true.
+    torques
+        Publish the inverse-dynamics torques (online calibration's third stream).
     speed
         Playback speed (2.0 plays twice as fast; time stamps follow the playback).
     angle_units
@@ -95,6 +102,8 @@ class TrialReplayer:
         emg_processing: str | None = None,
         loop: bool = False,
         source_id: str | None = None,
+        torque_name: str | None = None,
+        torques: bool = True,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0):
             raise ConfigError(f"speed must be a positive number, got {speed}")
@@ -111,6 +120,17 @@ class TrialReplayer:
         self.coordinates = tuple(coordinates) if coordinates else trial.angles.names
         self._angles = trial.angles.select(self.coordinates)
         self._emg = trial.emg.values
+        self.torque_name = torque_name or f"{trial.name}_torques"
+        tq = trial.torques if torques else None
+        #: Labels of the torque stream (``None``: no torque outlet).
+        self.torque_labels: tuple[str, ...] | None = None
+        self._torques = None
+        if tq is not None:
+            self.torque_labels = tuple(
+                f"{n}_force" if is_translational_label(n) else f"{n}_moment" for n in tq.names
+            )
+            self._torques = np.ascontiguousarray(tq.values, dtype=np.float64)
+        self._torque_outlet = None
         if emg_processing is None:
             src = Path(trial.sources.get("emg", trial.emg.source or "")).name.lower()
             emg_processing = "envelope" if src.startswith("emgfilt") else "raw"
@@ -161,6 +181,19 @@ class TrialReplayer:
             extra={"trial": self.trial.name, "speed": f"{self.speed:g}"},
         )
         self._outlets = (lsl.StreamOutlet(emg_info, 0, 10), lsl.StreamOutlet(ang_info, 0, 10))
+        if self.torque_labels is not None:
+            tq_units = ["N" if lab.endswith("_force") else "N.m" for lab in self.torque_labels]
+            tq_info = make_stream_info(
+                self.torque_name,
+                "Torque",
+                self.torque_labels,
+                nominal_rate=self.rate,
+                unit=tq_units,
+                channel_type="InverseDynamics",
+                source_id=self._source_id + "-torques",
+                extra={"trial": self.trial.name, "speed": f"{self.speed:g}"},
+            )
+            self._torque_outlet = lsl.StreamOutlet(tq_info, 0, 10)
         self._angle_factor = np.array(
             [180.0 / math.pi if (self.angle_units == "deg" and u != "m") else 1.0 for u in units]
         )
@@ -209,6 +242,8 @@ class TrialReplayer:
             emg_out.push_sample(self._emg[i], ts)
             np.multiply(self._angles[i], self._angle_factor, out=ang)
             ang_out.push_sample(ang, ts)
+            if self._torque_outlet is not None:
+                self._torque_outlet.push_sample(self._torques[i], ts)
             frames += 1
             i += 1
         self.report = ReplayReport(frames, lsl.local_clock() - t_start, late_max, start)
@@ -234,6 +269,7 @@ class TrialReplayer:
         """Stop and withdraw the outlets."""
         self.stop()
         self._outlets = None
+        self._torque_outlet = None
 
     def __enter__(self) -> TrialReplayer:
         self.open()
