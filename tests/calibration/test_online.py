@@ -77,6 +77,11 @@ def test_frames_torque_silence_and_cycles(start_subject) -> None:
     cal = OnlineCalibrator(start_subject, settings=s, client=object(), **names(tr)).start()
     with pytest.raises(DataError, match="fitted DOF 'ankle_angle_r'"):
         cal.push(0.0, tr.emg.values[0], tr.angles.values[0], {"knee_angle_r_moment": 3.0})
+    with pytest.raises(DataError, match="expected 9 EMG"):
+        cal.push(0.0, tr.emg.values[0][:3], tr.angles.values[0], None)
+    # Transparent mode runs the starting subject with calibration's model settings.
+    assert cal.start_subject_.data.model.activation == "recursive"
+    assert cal.start_subject_.data.emg.floor_rise == pytest.approx(0.005)
     assert cal.status().state == "collecting" or not math.isfinite(cal.status().stream_time)
     stream(cal, [tr], wait=False, torque=lambda t: not (9.0 <= t < 11.5))
     st = cal.status()
@@ -151,7 +156,8 @@ def test_validation_rejects_a_worse_candidate(
     h0, h1 = rec.holdout_window
     lead = _trial(f"walk36@{h0 - online.VALIDATION_LEAD_S - 1e-6:.6f}:{h1 + 1e-6:.6f}")
     first = int(np.searchsorted(lead.time - lead.time[0], online.VALIDATION_LEAD_S - 1e-9))
-    for subj, got in ((candidate, rec.r2_candidate), (current, rec.r2_current)):
+    running = cal.start_subject_  # the current subject, with calibration's model settings
+    for subj, got in ((candidate, rec.r2_candidate), (running, rec.r2_current)):
         est = EmgDrivenModel(subj).estimate(lead).torques[DOF][first:]
         held = _trial(f"walk36@{h0 - 1e-6:.6f}:{h1 + 1e-6:.6f}")
         want = rule_scores(held, {DOF: est})[DOF]["r2"]
@@ -159,7 +165,7 @@ def test_validation_rejects_a_worse_candidate(
     st = cal.status()
     if case == "bad candidate":
         assert rec.accepted is False and rec.r2_candidate[DOF] < rec.r2_current[DOF] - 0.05
-        assert cal.take_accepted() is None and cal.subject_ is current
+        assert cal.take_accepted() is None and cal.subject_ is running
         assert (st.accepted, st.rejected) == (0, 1) and not st.may_assist
     else:
         assert rec.accepted is True and rec.r2_candidate[DOF] > rec.r2_current[DOF]
@@ -192,7 +198,9 @@ def test_online_matches_offline_calibration_on_the_same_frames(start_subject) ->
         assert accepted, [r.summary() for r in cal.history_]
         last = accepted[-1]
         online_subject = cal.subject_
+        transparent = cal.start_subject_
     assert online_subject is last.subject
+    _check_swap_on_real_frames(transparent, online_subject, cal.history_size(0.01))
     # The same frames, as trial windows, offline.
     specs = _windows(last.fit_window, trials)
     offline = Calibrator(with_budget(base, budget)).fit(start_subject, specs).subject
@@ -207,6 +215,47 @@ def test_online_matches_offline_calibration_on_the_same_frames(start_subject) ->
             r2[label] = rule_scores(test, {DOF: est})[DOF]["r2"]
         print(spec, r2, [r.summary() for r in cal.history_])
         assert r2["online"] >= r2["offline"] - 0.03, (spec, r2)
+
+
+def test_a_calibrated_subject_swaps_into_the_transparent_stepper(start_subject) -> None:
+    """What calibration returns (a small budget here) swaps into a stepper of the subject
+    transparent mode runs (``start_subject_``: same options)."""
+    from nmbc.calibration import CalibrationSettings, Calibrator
+    from nmbc.calibration.calibrator import with_budget
+
+    cal = Calibrator(with_budget(CalibrationSettings(dofs=[DOF]), 60))
+    transparent = cal.model_subject(start_subject)
+    calibrated = cal.fit(transparent, [_trial("walk36@0:3")]).subject
+    assert calibrated.data.muscles != transparent.data.muscles
+    from nmbc.calibration.online import OnlineCalibrator, OnlineSettings
+
+    oc = OnlineCalibrator(start_subject, settings=OnlineSettings(calibration=cal.settings),
+                          client=object(), **names(_trial("walk36@0:1"))).start()  # fmt: skip
+    assert oc.max_delay_ == pytest.approx(0.12)  # the nmbc preset's bound on the delay
+    _check_swap_on_real_frames(transparent, calibrated, oc.history_size(0.01))
+
+
+def _check_swap_on_real_frames(transparent, calibrated, history: int) -> None:
+    """The accepted subject swaps into a stepper of the transparent-mode subject mid-walk:
+    finite throughout, and 1 s later the stepper of the calibrated subject fed everything."""
+    from nmbc.model.emgdriven import EmgDrivenModel
+
+    tr = _trial("walk36@40:46")
+    a, b = EmgDrivenModel(transparent), EmgDrivenModel(calibrated)
+    from nmbc.model.emgdriven import ModelStepper
+
+    st, ref = ModelStepper(a, min_dt=0.01, history_size=history), b.stepper(min_dt=0.01)
+    q = tr.angles.select(st.coordinate_names)
+    emg = tr.emg.select(st.channel_names)
+    out, want = [], []
+    for i in range(tr.n_frames):
+        if i == 250:
+            st.swap_subject(b)
+        out.append(st.step(emg[i], q[i], 0.01))
+        want.append(ref.step(emg[i], q[i], 0.01))
+    out, want = np.array(out), np.array(want)
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out[350:], want[350:], atol=1e-6 * np.abs(want).max())
 
 
 def _windows(window: tuple[float, float], trials) -> list[str]:

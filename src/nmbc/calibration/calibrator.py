@@ -327,10 +327,10 @@ class Calibrator:
     def subject_(self) -> Subject:
         return self.result_.subject
 
-    def prepare(
-        self, subject: Subject | str | PathLike[str], trials: Sequence[Trial | str | PathLike[str]]
-    ) -> tuple[Subject, EmgDrivenModel, TorqueObjective]:
-        """The restricted model and the objective ``fit`` would anneal (for inspection)."""
+    def model_subject(self, subject: Subject | str | PathLike[str]) -> Subject:
+        """``subject`` with the model settings calibration applies (activation mode, EMG floor):
+        the subject the calibration simulates, and what a model must run for calibrated
+        parameters to be swapped into it (online calibration)."""
         s = self.settings or CalibrationSettings()
         full = subject if isinstance(subject, Subject) else load_subject(subject)
         specs = s.specs()
@@ -358,6 +358,16 @@ class Calibrator:
             else:
                 raw["emg"].pop("floor_rise", None)
             full = Subject.from_dict(raw, full.path)
+        return full
+
+    def prepare(
+        self, subject: Subject | str | PathLike[str], trials: Sequence[Trial | str | PathLike[str]]
+    ) -> tuple[Subject, EmgDrivenModel, TorqueObjective]:
+        """The restricted model and the objective ``fit`` would anneal (for inspection)."""
+        s = self.settings or CalibrationSettings()
+        full = subject if isinstance(subject, Subject) else load_subject(subject)
+        specs = s.specs()
+        full = self.model_subject(full)
         loaded = _trials(trials)
         dofs = list(s.dofs) if s.dofs is not None else None
         if dofs is None:

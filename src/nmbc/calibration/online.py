@@ -340,9 +340,18 @@ class OnlineCalibrator:
     Attributes
     ----------
     subject_
-        The current subject (the starting one until a candidate is accepted).
+        The current subject: until a candidate is accepted the starting subject with the model
+        settings calibration applies (activation mode, EMG floor;
+        :meth:`~nmbc.calibration.calibrator.Calibrator.model_subject`), which is what the loop
+        must run in transparent mode for candidates to swap in
+        (:meth:`~nmbc.model.emgdriven.ModelStepper.swap_subject` keeps the model's options).
+    start_subject_
+        The starting subject with calibration's model settings (what transparent mode runs).
     history_
         Every :class:`CandidateRecord`, in submission order.
+    max_delay_
+        Longest electromechanical delay a candidate may have, s (the calibration's bound):
+        what the running stepper's excitation history must hold (:meth:`history_size`).
     dofs_
         The fitted DOFs.
     """
@@ -419,8 +428,19 @@ class OnlineCalibrator:
                 raise ConfigError(f"the angle stream has no coordinate '{c}' the geometry needs")
         if not any(c.startswith("knee_angle_") for c in self._angle_names):
             log.warning("no knee angle in the angle stream: no gait cycles, no calibration")
-        self._start_subject = full
+        from nmbc.calibration.calibrator import Calibrator
+
+        # What the loop must run in transparent mode: the model settings calibration applies
+        # (activation mode, EMG floor), so that a candidate swaps into it with the same options.
+        full = Calibrator(self._cal, geometry=self.geometry).model_subject(full)
+        self.start_subject_ = full
         self.subject_ = full
+        delays = [float(v) for v in full.params().delay] or [0.0]
+        self.max_delay_ = max(delays)
+        for sp in self._cal.specs():
+            if sp.kind == "delay":
+                up = sp.upper * max(delays) if sp.relative else sp.upper
+                self.max_delay_ = max(self.max_delay_, float(up))
         self.history_: list[CandidateRecord] = []
         n_e, n_a, n_t = len(self._emg_names), len(self._angle_names), len(self._torque_dofs)
         n_g = 0 if self._grf_names is None else len(self._grf_names)
@@ -537,19 +557,28 @@ class OnlineCalibrator:
             torques = row
         with self._lock:
             i = self._count % self._cap
+            try:
+                self._emg[i] = emg
+                self._ang[i] = angles
+                self._tq[i] = np.nan if torques is None else torques
+                if self._grf is not None:
+                    self._grf[i] = np.nan if grf is None else grf
+            except (ValueError, TypeError):
+                raise DataError(
+                    f"frame at t={t:.3f} s: expected {len(self._emg_names)} EMG, "
+                    f"{len(self._angle_names)} angle and {len(self._torque_dofs)} torque values "
+                    f"(got {np.shape(emg)}, {np.shape(angles)}, {np.shape(torques)})"
+                ) from None
             self._t[i] = t
-            self._emg[i] = emg
-            self._ang[i] = angles
-            if torques is None:
-                self._tq[i] = np.nan
-            else:
-                self._tq[i] = torques
-                if np.all(np.isfinite(self._tq[i, self._dof_cols])):
-                    self._last_torque_t = t
-            if self._grf is not None:
-                self._grf[i] = np.nan if grf is None else grf
+            if torques is not None and np.all(np.isfinite(self._tq[i, self._dof_cols])):
+                self._last_torque_t = t
             self._count += 1
             self._last_t = t
+
+    def history_size(self, min_dt: float) -> int:
+        """Excitation history samples a stepper with frame step ``min_dt`` s needs so that any
+        candidate can be swapped into it (``ModelStepper(..., history_size=...)``)."""
+        return max(4, math.ceil(self.max_delay_ / float(min_dt)) + 3)
 
     def take_accepted(self) -> Any:
         """The subject accepted since the last call, or ``None`` (cheap; for the loop at a
@@ -702,7 +731,7 @@ class OnlineCalibrator:
         part = _window(trial, sel)
         rec = CandidateRecord(len(self.history_), (float(part.time[0]), float(part.time[-1])),
                               submitted_at=now)  # fmt: skip
-        start = self.subject_ if self._s.warm_start else self._start_subject
+        start = self.subject_ if self._s.warm_start else self.start_subject_
         task = dd.Task(f"online-fit-{rec.index}", _fit_candidate,
                        (self._cal, self.geometry, start, part))  # fmt: skip
         self._fit = (dd.submit_task(self._client, task, self._threads), rec)

@@ -1093,7 +1093,8 @@ class ModelStepper:
         stepper's excitation history and floor (``reset`` with them and zero muscle state),
         and the output converges to that of a stepper of ``model`` fed the whole history as
         the recursion and fibre-velocity memories fade (exponentially: below 1e-6 of the peak
-        torque within ~0.5 s on a walking pattern; the frame of the swap itself may differ by
+        torque within 0.5 s on a synthetic walking pattern, within 1 s on walk36 with a
+        calibrated subject; the frame of the swap itself may differ by
         a few % of the peak from that history-fed stepper, which the runtime's rate limit and
         estimate-jump gate absorb).
 
