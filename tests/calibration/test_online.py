@@ -274,3 +274,37 @@ def _windows(window: tuple[float, float], trials) -> list[str]:
 def test_replace_keeps_records_frozen() -> None:
     rec = online.CandidateRecord(0, (0.0, 1.0))
     assert replace(rec, accepted=True).accepted and rec.accepted is None
+
+
+def test_background_thread_with_a_pusher_thread(start_subject, ceinms_subject, inproc_client,
+                                                monkeypatch) -> None:  # fmt: skip
+    """The calibrator's own thread does the bookkeeping while another thread pushes frames
+    (paced at 2 ms of wall time per 10 ms frame): the candidate is fitted, validated on later
+    cycles and accepted without the pusher doing anything but push."""
+    import threading
+    import time
+
+    monkeypatch.setattr(online, "_fit_candidate", lambda *a: {
+        "subject": ceinms_subject, "evaluations": 0, "objective": math.nan})  # fmt: skip
+    tr = _trial("walk36@0:14")
+    s = OnlineSettings(min_cycles=4, calibration_window=10.0, recalibrate_after=1e3,
+                       poll_interval=0.02)  # fmt: skip
+    cal = OnlineCalibrator(start_subject, settings=s, client=inproc_client, **names(tr))
+    cal.start(background=True)
+
+    def pusher() -> None:
+        for i in range(tr.n_frames):
+            cal.push(float(tr.time[i]), tr.emg.values[i], tr.angles.values[i],
+                     tr.torques.values[i], tr.grf.values[i])  # fmt: skip
+            time.sleep(0.002)
+
+    th = threading.Thread(target=pusher)
+    th.start()
+    th.join()
+    end = time.monotonic() + 60.0
+    while cal.status().accepted == 0 and time.monotonic() < end:
+        time.sleep(0.05)
+    st = cal.status()
+    cal.close()
+    assert st.accepted == 1, [r.summary() for r in cal.history_]
+    assert cal.take_accepted().data == ceinms_subject.data

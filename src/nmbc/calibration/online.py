@@ -456,6 +456,7 @@ class OnlineCalibrator:
         self._last_torque_t = -math.inf
         self._lock = threading.Lock()
         self._state_lock = threading.Lock()
+        self._poll_lock = threading.Lock()
         self._fit: tuple[Any, CandidateRecord] | None = None
         self._waiting: CandidateRecord | None = None
         self._scoring: tuple[Any, CandidateRecord] | None = None
@@ -631,7 +632,16 @@ class OnlineCalibrator:
         return (np.empty(0), np.empty(0)) if c is None else c
 
     def poll(self) -> None:
-        """One bookkeeping pass: collect finished work, validate, start the next fit."""
+        """One bookkeeping pass: collect finished work, validate, start the next fit (a pass
+        already running in another thread makes this one return at once)."""
+        if not self._poll_lock.acquire(blocking=False):
+            return
+        try:
+            self._poll()
+        finally:
+            self._poll_lock.release()
+
+    def _poll(self) -> None:
         from nmbc import distributed as dd
 
         if self._stopped:
@@ -762,17 +772,18 @@ class OnlineCalibrator:
         """The status record (cheap)."""
         if getattr(self, "_lock", None) is None:
             raise NotCalibratedError("OnlineCalibrator.start() has not been run")
-        decided = [r for r in self.history_ if r.accepted is not None]
+        fit, waiting, scoring = self._fit, self._waiting, self._scoring  # one consistent look
+        decided = [r for r in list(self.history_) if r.accepted is not None]
         accepted = [r for r in decided if r.accepted]
         last = decided[-1].r2_candidate if decided else {}
         if self._stopped:
             state, reason = "stopped", "closed"
         elif self._failed:
             state, reason = "failed", self._failed
-        elif self._fit is not None:
-            state, reason = "calibrating", f"candidate {self._fit[1].index} on a worker"
-        elif self._scoring is not None or self._waiting is not None:
-            rec = self._waiting or self._scoring[1]  # type: ignore[index]
+        elif fit is not None:
+            state, reason = "calibrating", f"candidate {fit[1].index} on a worker"
+        elif waiting is not None or scoring is not None:
+            rec = waiting if waiting is not None else scoring[1]  # type: ignore[index]
             state, reason = "validating", f"candidate {rec.index} on held-out cycles"
         elif self._paused:
             state, reason = "paused", self._paused
