@@ -142,3 +142,30 @@ def test_swap_refuses_what_it_cannot_carry() -> None:
     )
     roomy.swap_subject(slow)  # room for the longer delay
     assert np.all(np.isfinite(roomy.step(trial.emg.values[2], q[2], 0.01)))
+
+
+def test_prepared_swap_is_the_same_swap() -> None:
+    """prepare_swap (allocation, packing) outside the tick, then the in-tick copy: the same
+    frames as swap_subject(model); a plan for a stepper of another structure is refused."""
+    geo = leg_geometry()
+    opts = MuscleTendonOptions(tendon="elastic", activation="recursive")
+    a = EmgDrivenModel(subject(), geometry=geo, options=opts)
+    b = EmgDrivenModel(recalibrated(subject()), geometry=geo, options=opts)
+    trial = walking(n=200)
+    one, two = a.stepper(min_dt=0.01), a.stepper(min_dt=0.01)
+    q = trial.angles.select(one.coordinate_names)
+    emg = trial.emg.values
+    dts = np.full(trial.n_frames, 0.01)
+    _run(one, emg, q, dts, 0, 100)
+    _run(two, emg, q, dts, 0, 100)
+    plan = two.prepare_swap(b)
+    one.swap_subject(b)
+    two.swap_subject(plan)
+    np.testing.assert_array_equal(
+        _run(one, emg, q, dts, 100, 200), _run(two, emg, q, dts, 100, 200)
+    )
+    raw = subject().data.model_dump(exclude_none=True)
+    raw["dofs"]["knee_angle_r"] = ["med_gas_r", "soleus_r"]
+    other = EmgDrivenModel(Subject.from_dict(raw), geometry=geo, options=opts).stepper(min_dt=0.01)
+    with pytest.raises(ConfigError, match="DOF-muscle map"):
+        one.swap_subject(other)

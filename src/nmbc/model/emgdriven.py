@@ -1070,8 +1070,24 @@ class ModelStepper:
     #: Blocks that must agree between the two models (same muscles, DOFs and geometry rows).
     _SAME_I = (kern.H_I_GIDX, kern.H_I_DOF, kern.H_I_MASK)
 
-    def swap_subject(self, model: EmgDrivenModel) -> None:
+    def prepare_swap(self, model: EmgDrivenModel) -> ModelStepper:
+        """Check ``model`` against this stepper and pack its parameters, for
+        :meth:`swap_subject` (the part that allocates and packs: milliseconds, so a real-time
+        loop calls this outside its tick and only the copy in its tick).
+
+        Returns a stepper of ``model`` shaped like this one (its buffers hold the new
+        parameters). Raises as :meth:`swap_subject`.
+        """
+        new = ModelStepper(model, min_dt=self._min_dt, stiffness=self._stiffness,
+                           history_size=self._hist_t.shape[0])  # fmt: skip
+        self._check_swap(new)
+        return new
+
+    def swap_subject(self, model: EmgDrivenModel | ModelStepper) -> None:
         """Run on ``model``'s parameters from the next frame on (a hot swap, at a frame boundary).
+
+        ``model`` is the new :class:`EmgDrivenModel`, or what :meth:`prepare_swap` returned for
+        it (then the swap is only a copy of the parameter blocks: microseconds).
 
         ``model`` must have the same muscles, EMG channels, DOFs and geometry coordinates (a
         recalibration of the same subject) and the same model options (tendon, activation
@@ -1095,8 +1111,9 @@ class ModelStepper:
         the recursion and fibre-velocity memories fade (exponentially: below 1e-6 of the peak
         torque within 0.5 s on a synthetic walking pattern, within 1 s on walk36 with a
         calibrated subject; the frame of the swap itself may differ by
-        a few % of the peak from that history-fed stepper, which the runtime's rate limit and
-        estimate-jump gate absorb).
+        a few % of the peak from that history-fed stepper, and by whatever the parameters
+        change from the old estimate: a runtime re-bases its estimate-jump check at the swap
+        and relies on the command's rate limit, docs/online-calibration.md).
 
         Raises
         ------
@@ -1109,8 +1126,16 @@ class ModelStepper:
             raise ConfigError(
                 "swap_subject() between try_step() and commit(): not at a frame boundary"
             )
-        new = ModelStepper(model, min_dt=self._min_dt, stiffness=self._stiffness,
-                           history_size=self._hist_t.shape[0])  # fmt: skip
+        if isinstance(model, ModelStepper):
+            new = model
+            self._check_swap(new)  # cheap: names and small integer blocks
+        else:
+            new = self.prepare_swap(model)
+        if new is not self:
+            self._apply_swap(new)
+
+    def _check_swap(self, new: ModelStepper) -> None:
+        model = new.model
         for what, a, b in (
             ("muscles", self.model.muscle_names, model.muscle_names),
             ("EMG channels", self.model.channel_names, model.channel_names),
@@ -1141,6 +1166,9 @@ class ModelStepper:
         for key in self._SAME_I:
             if not np.array_equal(self._views[key], new._views[key]):
                 raise ConfigError("swap_subject: the DOF-muscle map or geometry rows differ")
+
+    def _apply_swap(self, new: ModelStepper) -> None:
+        model = new.model
         for key in self._PARAM_F + self._PARAM_I:
             self._views[key][...] = new._views[key]
         self._floor[2] = new._floor[2]
