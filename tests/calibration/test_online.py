@@ -289,7 +289,19 @@ def test_background_thread_with_a_pusher_thread(start_subject, ceinms_subject, i
     tr = _trial("walk36@0:14")
     s = OnlineSettings(min_cycles=4, calibration_window=10.0, recalibrate_after=1e3,
                        poll_interval=0.02)  # fmt: skip
-    cal = OnlineCalibrator(start_subject, settings=s, client=inproc_client, **names(tr))
+    from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
+
+    # (The running model has the candidate's options, as the transparent subject has.)
+    running = ModelStepper(EmgDrivenModel(_halved(ceinms_subject)), min_dt=0.01,
+                           history_size=20)  # fmt: skip
+    plans = []
+
+    def prepare(subject):  # in the bookkeeping thread: the allocation and packing
+        plans.append(running.prepare_swap(EmgDrivenModel(subject)))
+        return plans[-1]
+
+    cal = OnlineCalibrator(start_subject, settings=s, client=inproc_client, prepare=prepare,
+                           **names(tr))  # fmt: skip
     cal.start(background=True)
 
     def pusher() -> None:
@@ -307,4 +319,5 @@ def test_background_thread_with_a_pusher_thread(start_subject, ceinms_subject, i
     st = cal.status()
     cal.close()
     assert st.accepted == 1, [r.summary() for r in cal.history_]
-    assert cal.take_accepted().data == ceinms_subject.data
+    plan = cal.take_accepted()
+    assert plan is plans[0] and plan.model.subject.data == ceinms_subject.data

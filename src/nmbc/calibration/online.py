@@ -336,6 +336,11 @@ class OnlineCalibrator:
         dask_client` with the settings' ``scheduler``/``workers``, opened by :meth:`start`).
     geometry
         A geometry object instead of the subject's geometry file (tests).
+    prepare
+        Called in the bookkeeping thread with each accepted subject; what it returns is what
+        :meth:`take_accepted` hands out (``None``: the subject itself). A loop passes
+        ``lambda s: stepper.prepare_swap(EmgDrivenModel(s, geometry=...))`` so that its tick
+        only copies the parameters (:meth:`~nmbc.model.emgdriven.ModelStepper.swap_subject`).
 
     Attributes
     ----------
@@ -367,6 +372,7 @@ class OnlineCalibrator:
         grf_names: Sequence[str] | None = None,
         client: Any = None,
         geometry: Any = None,
+        prepare: Any = None,
     ) -> None:
         self.subject = subject
         self.emg_names = emg_names
@@ -376,6 +382,7 @@ class OnlineCalibrator:
         self.grf_names = grf_names
         self.client = client
         self.geometry = geometry
+        self.prepare = prepare
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -582,8 +589,9 @@ class OnlineCalibrator:
         return max(4, math.ceil(self.max_delay_ / float(min_dt)) + 3)
 
     def take_accepted(self) -> Any:
-        """The subject accepted since the last call, or ``None`` (cheap; for the loop at a
-        frame boundary, which then swaps it into its stepper)."""
+        """The subject accepted since the last call (or what ``prepare`` made of it), or
+        ``None`` (cheap; for the loop at a frame boundary, which then swaps it into its
+        stepper)."""
         with self._state_lock:
             s, self._accepted_pending = self._accepted_pending, None
         return s
@@ -689,32 +697,36 @@ class OnlineCalibrator:
                 )
                 rec = _replace(rec, r2_candidate=cand, r2_current=cur, accepted=ok,
                                decided_at=now)  # fmt: skip
+                handed = rec.subject
+                if ok and self.prepare is not None:
+                    try:
+                        handed = self.prepare(rec.subject)
+                    except Exception as exc:  # the loop cannot take it: not accepted
+                        ok = False
+                        rec = _replace(rec, error=f"preparing the swap failed: {exc}")
+                        self._failed = f"preparing the swap failed: {exc}"
+                rec = _replace(rec, accepted=ok)
                 if ok:
                     with self._state_lock:
                         self.subject_ = rec.subject
-                        self._accepted_pending = rec.subject
+                        self._accepted_pending = handed
                 log.info("online calibration: candidate %d %s (held-out R² %s vs %s)",
                          rec.index, "accepted" if ok else "rejected", cand, cur)  # fmt: skip
             else:
                 rec = _replace(rec, error=out.error or "failed", decided_at=now)
                 self._failed = f"validation failed: {out.error}"
             self._record(rec)
-        need_window = self._waiting is not None or (self._fit is None and self._scoring is None)
-        if not need_window or self._failed:
+        if self._failed:
             return
         lead = VALIDATION_LEAD_S
-        since = now - max(self._s.calibration_window, lead) - 1.0
-        if self._waiting is not None:
-            since = min(since, self._waiting.fit_window[1] - lead)
-        trial = self._snapshot(since)
-        starts, ends = self._cycles_in(trial)
-        w0 = now - self._s.calibration_window
-        self._cycles = int(np.count_nonzero(starts >= w0))
-        # 3. A waiting candidate is scored once its held-out cycles are complete.
+        # 3. A waiting candidate is scored once its held-out cycles are complete (only the
+        # frames since its fit window are copied and segmented: polls stay cheap).
         if self._waiting is not None and self._scoring is None:
             if self._paused:  # held-out cycles without torque would score NaN
                 return
             rec = self._waiting
+            trial = self._snapshot(rec.fit_window[1] - lead)
+            starts, ends = self._cycles_in(trial)
             after = starts >= rec.fit_window[1]
             k = self._s.holdout_cycles
             if int(after.sum()) >= k:
@@ -735,6 +747,10 @@ class OnlineCalibrator:
             return
         if now - self._last_fit_end < self._s.recalibrate_after:
             return
+        w0 = now - self._s.calibration_window
+        trial = self._snapshot(w0 - 1.0)
+        starts, ends = self._cycles_in(trial)
+        self._cycles = int(np.count_nonzero(starts >= w0))
         if self._cycles < self._s.min_cycles:
             return
         sel = trial.time >= w0
