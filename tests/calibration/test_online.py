@@ -237,25 +237,43 @@ def test_a_calibrated_subject_swaps_into_the_transparent_stepper(start_subject) 
 
 def _check_swap_on_real_frames(transparent, calibrated, history: int) -> None:
     """The accepted subject swaps into a stepper of the transparent-mode subject mid-walk:
-    finite throughout, and 1 s later the stepper of the calibrated subject fed everything."""
-    from nmbc.model.emgdriven import EmgDrivenModel
+    finite throughout; exactly the state-carry rule (a calibrated-subject stepper reset to the
+    old history and floor with zero muscle state); and converging to the calibrated subject's
+    stepper fed everything (how fast depends on the calibrated recursion: 1e-3 of the peak
+    torque 1 s later is asserted, the figures are in docs/online-calibration.md)."""
+    from nmbc.model.emgdriven import EmgDrivenModel, ModelState, ModelStepper
 
     tr = _trial("walk36@40:46")
     a, b = EmgDrivenModel(transparent), EmgDrivenModel(calibrated)
-    from nmbc.model.emgdriven import ModelStepper
-
-    st, ref = ModelStepper(a, min_dt=0.01, history_size=history), b.stepper(min_dt=0.01)
+    st = ModelStepper(a, min_dt=0.01, history_size=history)
+    ref = ModelStepper(b, min_dt=0.01, history_size=history)
+    rule = ModelStepper(b, min_dt=0.01, history_size=history)
     q = tr.angles.select(st.coordinate_names)
     emg = tr.emg.select(st.channel_names)
-    out, want = [], []
+    out, want, carried = [], [], []
     for i in range(tr.n_frames):
         if i == 250:
+            old = st.state
+            ring = old.ring.copy()
+            ring[0] = 0
+            rule.reset(ModelState(old.time, np.zeros_like(old.muscles), ring, old.history_u,
+                                  old.history_t, np.zeros_like(old.trace_t),
+                                  np.zeros_like(old.trace_l), old.emg_floor))  # fmt: skip
             st.swap_subject(b)
         out.append(st.step(emg[i], q[i], 0.01))
         want.append(ref.step(emg[i], q[i], 0.01))
+        if i >= 250:
+            carried.append(rule.step(emg[i], q[i], 0.01))
     out, want = np.array(out), np.array(want)
     assert np.all(np.isfinite(out))
-    np.testing.assert_allclose(out[350:], want[350:], atol=1e-6 * np.abs(want).max())
+    np.testing.assert_allclose(out[250:], np.array(carried), rtol=1e-12, atol=1e-12)
+    peak = np.abs(want).max()
+    gap = np.abs(out - want).max(axis=1)
+    print(
+        f"swap on walk36: |Δτ| vs history-fed stepper at the swap {gap[250] / peak:.2e}, "
+        f"0.5 s {gap[300:].max() / peak:.2e}, 1 s {gap[350:].max() / peak:.2e} of the peak"
+    )
+    assert gap[350:].max() < 1e-3 * peak
 
 
 def _windows(window: tuple[float, float], trials) -> list[str]:

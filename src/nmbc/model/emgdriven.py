@@ -1108,12 +1108,17 @@ class ModelStepper:
         So the frame after the swap equals a new stepper of ``model`` that holds the old
         stepper's excitation history and floor (``reset`` with them and zero muscle state),
         and the output converges to that of a stepper of ``model`` fed the whole history as
-        the recursion and fibre-velocity memories fade (exponentially: below 1e-6 of the peak
-        torque within 0.5 s on a synthetic walking pattern, within 1 s on walk36 with a
-        calibrated subject; the frame of the swap itself may differ by
-        a few % of the peak from that history-fed stepper, and by whatever the parameters
-        change from the old estimate: a runtime re-bases its estimate-jump check at the swap
-        and relies on the command's rate limit, docs/online-calibration.md).
+        the recursion and fibre-velocity memories fade (exponentially; the rate depends on
+        the new parameters: below 1e-6 of the peak torque 0.5 s after the swap on the tests'
+        synthetic walking, 1e-4 to 1e-8 of the peak 1 s after on walk36 with calibrated
+        subjects). The first frames after the swap are a transient: on walk36 mid-stance they
+        differ from that history-fed stepper by 30-40 % of the peak torque at the swap, ~7 %
+        10 frames later, <1 % after 0.5 s (3.6 % at the swap on the synthetic walking),
+        besides what the parameters themselves change. A runtime must re-base its
+        estimate-jump check at a swap, prefer a low-torque phase (swing) for it, and rely on
+        the command's rate limit (docs/online-calibration.md). Rescaling the fibre state by
+        the ratio of optimal fibre lengths instead of restarting it was tried: a larger
+        transient (59 % at the swap on walk36).
 
         Raises
         ------
