@@ -56,6 +56,8 @@ def _main(capsys, *args: str) -> tuple[int, str]:
         (["--model-rate", "5000"], "--model-rate"),
         (["--emg-map", "EMG1"], "--emg-map: expected LABEL=NAME"),
         (["--command-path", "numba"], "--command-path must be auto, compiled or python"),
+        (["--calibrate-online"], "--calibrate-online needs --torque-stream"),
+        (["--band-strictness", "-1"], "--band-strictness must be between 0 and 10"),
     ],
 )
 def test_run_bad_options(tmp_path, capsys, args, match):

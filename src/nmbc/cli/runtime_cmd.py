@@ -63,7 +63,8 @@ def _status_line(st: Any, dof_names: tuple[str, ...], support_ratio: float) -> s
 
 
 def _start_operator_input(loop: Any) -> None:  # a Session or a RealtimeLoop
-    """r + Enter requests a fault reset, q + Enter stops (only when stdin is a terminal)."""
+    """r + Enter requests a fault reset, c + Enter confirms an online calibration, q + Enter
+    stops (only when stdin is a terminal)."""
     if not sys.stdin or not sys.stdin.isatty():
         return
 
@@ -72,6 +73,8 @@ def _start_operator_input(loop: Any) -> None:  # a Session or a RealtimeLoop
             key = line.strip().lower()
             if key in ("r", "reset"):
                 loop.request_reset()
+            elif key in ("c", "confirm") and getattr(loop, "calibrator", None) is not None:
+                loop.calibrator.confirm()  # online calibration: assistance may start
             elif key in ("q", "quit", "stop"):
                 loop.request_stop("operator")
                 return
@@ -192,6 +195,24 @@ def run_command(
     resolve_timeout: float = typer.Option(
         5.0, "--resolve-timeout", help="Seconds to find each stream."
     ),
+    torque_stream: str | None = typer.Option(
+        None, "--torque-stream", help="LSL stream of inverse-dynamics torques (id.sto labels)."
+    ),
+    calibrate_online: bool = typer.Option(
+        False,
+        "--calibrate-online",
+        help="Calibrate against --torque-stream while walking, command held at zero, then "
+        "assist with the accepted parameters (c + Enter confirms; see --auto-assist).",
+    ),
+    calibration_window: float = typer.Option(
+        60.0, "--calibration-window", help="Seconds of walking each online calibration fits."
+    ),
+    calibration_budget: int = typer.Option(
+        2000, "--calibration-budget", help="Evaluations per online calibration."
+    ),
+    auto_assist: bool = typer.Option(
+        False, "--auto-assist", help="End transparent mode at held-out R² >= 0.85, unasked."
+    ),
     band_strictness: float = typer.Option(
         1.0,
         "--band-strictness",
@@ -247,6 +268,8 @@ OPTION_NAMES = {
     "angle_source_id": "--angle-source-id",
     "duration": "--duration",
     "band_strictness": "--band-strictness",
+    "calibrate_online": "--calibrate-online",
+    "torque_stream": "--torque-stream",
 }
 
 
@@ -280,6 +303,11 @@ def _run(
     cpu: int | None,
     command_path: str,
     resolve_timeout: float,
+    torque_stream: str | None,
+    calibrate_online: bool,
+    calibration_window: float,
+    calibration_budget: int,
+    auto_assist: bool,
     band_strictness: float,
     json_out: bool,
 ) -> None:
@@ -315,6 +343,14 @@ def _run(
         command_path=command_path,
         resolve_timeout=resolve_timeout,
         band_strictness=band_strictness,
+        online=None
+        if not calibrate_online
+        else {
+            "torque_stream": torque_stream,
+            "calibration_window": calibration_window,
+            "calibration_budget": calibration_budget,
+            "auto_assist": auto_assist,
+        },
         names=OPTION_NAMES,
     )
     session.check()  # every option, before the model is built and compiled
@@ -358,7 +394,10 @@ def _run_with_status(session: Any, duration: float | None, ratio: float, live: b
             while not done.wait(0.5):
                 st = loop.status
                 if st is not None:
-                    view.update(_status_line(st, dofs, ratio))
+                    line = _status_line(st, dofs, ratio)
+                    if session.calibrator is not None:  # the calibration pauses, says why
+                        line += "\n" + session.calibrator.status().line()
+                    view.update(line)
 
         t = threading.Thread(target=refresh, name="nmbc-status", daemon=True)
         t.start()

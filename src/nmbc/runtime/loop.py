@@ -144,6 +144,7 @@ class RealtimeLoop:
         self.actuator_sink = actuator_sink
         self.recorder = recorder
         self.aux_inputs = tuple(aux_inputs)
+        self._note_sample_time = getattr(model, "note_sample_time", None)
 
         emg_names = tuple(emg_source.channel_names)
         if tuple(emg_stage.channel_names) != emg_names:
@@ -496,6 +497,8 @@ class RealtimeLoop:
             self.model_queue.put(frame.dt, frame.t_sample, frame.newest_input)
             return
         cpu = self.config.model_cpu_time
+        if self._note_sample_time is not None:  # a model that pairs frames with other streams
+            self._note_sample_time(frame.t_sample)
         t0 = time.perf_counter()
         c0 = time.thread_time() if cpu else 0.0
         try:

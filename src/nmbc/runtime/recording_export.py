@@ -82,7 +82,9 @@ def export_recording(
     Files: ``angles.sto`` (rad, ``inDegrees=no``), ``emg.sto`` (excitations by channel),
     ``torque_biological.sto``, ``torque_command.sto`` (the command) and ``torque_exo.sto``: the
     measured actuator torque when the recording has one (simulated or hardware actuator), else
-    the command. ``emg_input.sto`` holds the EMG stream as received. Time is seconds from the
+    the command. ``emg_input.sto`` holds the EMG stream as received; after an online
+    calibration also ``calibrated_online.toml`` (the final subject) and
+    ``online_calibration.json`` (candidates, swaps). Time is seconds from the
     first input sample. ``recording.toml`` follows the analysis' schema (``subject``,
     ``support_ratio``, ``exo_condition``, ``name``, ``conditions``; everything else under
     ``[info]``, including ``time_origin_s``, the LSL time stamp of time zero). Rows whose time
@@ -183,6 +185,12 @@ def export_recording(
         "n_faults": len(rec.faults),
         "torque_exo": "actuator (measured)" if "actuator" in present else "command",
     }
+    # An online calibration's outcome (nmbc run --calibrate-online): the final subject file.
+    for extra in ("calibrated_online.toml", "online_calibration.json"):
+        src = Path(rec.path) / extra
+        if src.is_file():
+            write_bytes(out / extra, read_bytes(src, what="online calibration file"))
+            files[extra.split(".")[0]] = str(out / extra)
     write_text(out / "recording.toml", dumps_toml(summary))
     files["recording"] = str(out / "recording.toml")
     return ExportResult(str(out), files, rows, t0, dropped, len(rec.faults))

@@ -478,6 +478,11 @@ class SafetyMonitor:
             for c in np.flatnonzero(last == 0):
                 self._clear(FaultCause.EMG_SATURATED, "excitations", self._exc_names[c])
 
+    def forget_estimate(self) -> None:
+        """Start the estimate-jump check afresh (after a deliberate change of the model's
+        parameters, e.g. an online-calibration swap: the next estimate is not compared)."""
+        self._last_estimate = None
+
     def check_estimate(
         self, dof_names: Sequence[str], torques: np.ndarray, sample_time: float, now: float
     ) -> bool:

@@ -30,6 +30,7 @@ from typing import Any
 from nmbc.errors import ConfigError
 from nmbc.runtime import actuator as actuator_mod
 from nmbc.runtime import lsl, stages
+from nmbc.runtime import online as online_mod
 from nmbc.runtime.clock import MonotonicClock, realtime_priority
 from nmbc.runtime.loop import AuxInput, LoopConfig, RealtimeLoop
 from nmbc.runtime.protocols import Clock, SampleSink, SampleSource
@@ -92,6 +93,9 @@ class Session:
     command_path
         ``"auto"`` (compiled when every stage allows it), ``"compiled"`` or ``"python"``.
         An ensemble subject runs the Python path (its members are stepped from Python).
+    online
+        Online calibration (``nmbc run --calibrate-online``): the keyword arguments of
+        :func:`nmbc.runtime.online.build_online_calibration` (``torque_stream`` for its source).
     band_strictness, band_release_s
         An ensemble subject's band-aware assistance (:mod:`nmbc.control.band_rule`): ``κ``
         (0: assist the mean alone) and the release time in s.
@@ -172,8 +176,11 @@ class Session:
         names: Mapping[str, str] | None = None,
         band_strictness: float = 1.0,
         band_release_s: float = 0.5,
+        online: Mapping[str, Any] | None = None,
     ) -> None:
         self.subject = subject
+        self.online = dict(online) if online else None
+        self.calibrator: Any = None
         self.band_strictness, self.band_release_s = band_strictness, band_release_s
         self.emg_stream, self.angle_stream = emg_stream, angle_stream
         self.support_ratio = support_ratio
@@ -227,6 +234,13 @@ class Session:
         self._range(self.support_ratio, 0.0, 1.0, "support_ratio")
         self._range(self.band_strictness, 0.0, 10.0, "band_strictness")
         self._range(self.band_release_s, 1e-3, 60.0, "band_release_s", " s")
+        if self.online is not None and not (
+            self.online.get("torque_stream") or self.online.get("torque_source") is not None
+        ):
+            raise ConfigError(
+                f"{self._n('calibrate_online')} needs {self._n('torque_stream')} (the inverse-"
+                "dynamics torque stream to calibrate against)"
+            )
         if self.command_path not in ("auto", "compiled", "python"):
             raise ConfigError(
                 f"{self._n('command_path')} must be auto, compiled or python, got "
@@ -328,7 +342,17 @@ class Session:
         period = 1.0 / self.rate_hz
         # The stages first: without them there is nothing to run.
         subj = self._subject()
-        model = self.model if self.model is not None else stages.build_model(subj)
+        aux_inputs = self.aux_inputs
+        if self.online is not None:
+            model, self.calibrator, aux = online_mod.build_online_calibration(
+                subj, **self._online_args(safety), assist=self.assist
+            )
+            self._opened.append(self.calibrator)
+            aux_inputs = (*aux_inputs, aux)
+        elif self.model is not None:
+            model = self.model
+        else:
+            model = stages.build_model(subj)
         # An ensemble's model also publishes its band's bounds; only the plain DOFs are assisted.
         model_dofs = tuple(getattr(model, "base_dof_names", model.dof_names))
         dofs = self.assist or tuple(d for d in model_dofs if d.startswith("ankle_angle"))
@@ -362,6 +386,8 @@ class Session:
                 "Python command path steps every member",
                 model.n_members, self.band_strictness, self.band_release_s,
             )  # fmt: skip
+        if self.calibrator is not None:
+            assistance = online_mod.TransparentAssistance(assistance, model, self.calibrator)
         act = self.actuator
         if act is None and self.simulate_actuator:
             act = actuator_mod.build_actuator(
@@ -402,9 +428,25 @@ class Session:
             safety=safety,
             actuator=act,
             recorder=recorder,
-            aux_inputs=self.aux_inputs,
+            aux_inputs=aux_inputs,
             **sinks,
         )
+        if self.calibrator is not None:
+            model.on_swap = self.loop.safety.forget_estimate
+
+    def _online_args(self, safety: Any) -> dict[str, Any]:
+        args = dict(self.online or {})
+        if args.get("torque_source") is None:
+            name = args.pop("torque_stream", None)
+            if not name:
+                raise ConfigError(f"{self._n('calibrate_online')} needs {self._n('torque_stream')}")
+            args["torque_source"] = lsl.open_source(
+                str(name), stream_type="Torque", timeout=self.resolve_timeout
+            )
+            self._opened.append(args["torque_source"])
+        args.pop("torque_stream", None)
+        args.setdefault("jump_limit_nm", safety.estimate_jump_nm)
+        return args
 
     def _open_sources(self, model: Any, act_dofs: tuple[str, ...]) -> tuple[Any, Any]:
         if self.sources is not None:
@@ -522,6 +564,10 @@ class Session:
                 log.info("loop thread: %s", done)
             report = loop.run(duration)
         self._opened.clear()  # the loop closed them
+        if self.calibrator is not None:
+            report.extra["online_calibration"] = online_mod.finish(
+                self.calibrator, loop.model, self.record
+            )
         report.extra["priority"] = ", ".join(granted) or "normal"
         report.extra["safety"] = self.safety_report
         return report
