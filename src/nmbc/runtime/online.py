@@ -78,6 +78,7 @@ class OnlineModel:
         self._half_frame = 0.5 / float(frame_rate) if frame_rate > 0 else 0.005
         self.settle_s = float(settle_s)
         self._settle_until = -math.inf
+        self._frame_count = 0
         self.may_assist = False
         self.swaps: list[dict[str, Any]] = []
         self.on_swap: Any = None  # set by the session: the safety monitor forgets its estimate
@@ -137,7 +138,11 @@ class OnlineModel:
         t = self._sample_time if math.isfinite(self._sample_time) else self.stepper.time
         self._frames.append((t, np.array(excitations, dtype=float), np.array(angles, dtype=float)))
         self._hand_on()
-        self.may_assist = bool(self.calibrator.status().may_assist)
+        # Once allowed, assistance stays allowed; until then ask every tenth frame (status()
+        # takes the calibrator's lock and builds a record: too dear for every frame).
+        self._frame_count += 1
+        if not self.may_assist and self._frame_count % 10 == 1:
+            self.may_assist = bool(self.calibrator.status().may_assist)
         return torques
 
 
