@@ -84,7 +84,8 @@ def test_every_page_is_checked() -> None:
 def test_the_examples_of_a_page_run(page: Path, data_folder: Path) -> None:
     for module in EXTRAS.get(page.stem, ()):
         pytest.importorskip(module)
-    assert run_page(page, data_folder) == len(python_blocks(page.read_text(encoding="utf-8")))
+    blocks = python_blocks(page.read_text(encoding="utf-8"))
+    assert run_page(page, data_folder) == sum(not (words & NOT_RUN) for _, words, _ in blocks)
 
 
 def test_the_checker_fails_on_a_broken_example(tmp_path: Path) -> None:
