@@ -47,6 +47,7 @@ __all__ = [
     "DEFAULT_LEVEL",
     "N_BINS",
     "PROBABILITIES",
+    "LevelResidual",
     "TorqueBand",
     "band_scores",
     "ensemble_band",
@@ -127,23 +128,37 @@ def fit_residual(
     )
 
 
-def _residual_offsets(
-    res: EnsembleResidual, mean: np.ndarray, level: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per frame: the residual's median and its lower and upper half-widths (N·m)."""
-    p = np.asarray(res.probabilities)
-    lo, hi = 0.5 * (1.0 - level), 0.5 * (1.0 + level)
-    if lo < p[0] - 1e-12 or hi > p[-1] + 1e-12:
-        raise ConfigError(
-            f"a {100 * level:g} % band needs residual quantiles at {lo:g} and {hi:g}; the "
-            f"subject stores {p[0]:g}..{p[-1]:g} (levels up to {100 * (p[-1] - p[0]):g} %)"
-        )
-    q = np.asarray(res.quantiles)  # (n_bins, n_p)
-    q_lo = np.array([np.interp(lo, p, row) for row in q])
-    q_mid = np.array([np.interp(0.5, p, row) for row in q])
-    q_hi = np.array([np.interp(hi, p, row) for row in q])
-    b = np.searchsorted(np.asarray(res.edges), mean, side="right")
-    return q_mid[b], q_mid[b] - q_lo[b], q_hi[b] - q_mid[b]
+@dataclass(frozen=True)
+class LevelResidual:
+    """One DOF's model-error component at one level: per bin of the ensemble-mean torque, the
+    residual's median ``mid`` and its lower and upper half-widths ``a_lo``, ``a_hi`` (N·m), and
+    the inner bin ``edges`` (N·m)."""
+
+    mid: np.ndarray
+    a_lo: np.ndarray
+    a_hi: np.ndarray
+    edges: np.ndarray
+
+    @classmethod
+    def at_level(cls, res: EnsembleResidual, level: float) -> LevelResidual:
+        """The stored quantiles interpolated to ``level`` (refused if they do not reach it)."""
+        p = np.asarray(res.probabilities)
+        lo, hi = 0.5 * (1.0 - level), 0.5 * (1.0 + level)
+        if lo < p[0] - 1e-12 or hi > p[-1] + 1e-12:
+            raise ConfigError(
+                f"a {100 * level:g} % band needs residual quantiles at {lo:g} and {hi:g}; the "
+                f"subject stores {p[0]:g}..{p[-1]:g} (levels up to {100 * (p[-1] - p[0]):g} %)"
+            )
+        q = np.asarray(res.quantiles)  # (n_bins, n_p)
+        q_lo = np.array([np.interp(lo, p, row) for row in q])
+        q_mid = np.array([np.interp(0.5, p, row) for row in q])
+        q_hi = np.array([np.interp(hi, p, row) for row in q])
+        return cls(q_mid, q_mid - q_lo, q_hi - q_mid, np.asarray(res.edges, dtype=float))
+
+    def offsets(self, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per frame of ``mean``: the median and the lower and upper half-widths (N·m)."""
+        b = np.searchsorted(self.edges, mean, side="right")
+        return self.mid[b], self.a_lo[b], self.a_hi[b]
 
 
 @dataclass(frozen=True)
@@ -245,7 +260,7 @@ def ensemble_band(
         comp = [f"members ({n})"] if n > 1 else []
         res = (residual or {}).get(d)
         if res is not None:
-            mid, a_lo, a_hi = _residual_offsets(res, mean[:, j], level)
+            mid, a_lo, a_hi = LevelResidual.at_level(res, level).offsets(mean[:, j])
             lower[:, j] = mean[:, j] + mid - np.sqrt(a_lo**2 + h[:, j] ** 2)
             upper[:, j] = mean[:, j] + mid + np.sqrt(a_hi**2 + h[:, j] ** 2)
             comp.append(f"model error ({res.source})")

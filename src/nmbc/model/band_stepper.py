@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from nmbc.errors import ConfigError
-from nmbc.model.band import DEFAULT_LEVEL, _z, check_level
+from nmbc.model.band import DEFAULT_LEVEL, LevelResidual, _z, check_level
 
 __all__ = ["BandFrame", "EnsembleStepper"]
 
@@ -47,26 +47,6 @@ class BandFrame:
     def width(self) -> np.ndarray:
         """``upper − lower``, N·m."""
         return self.upper - self.lower
-
-
-class _LevelResidual:
-    """One DOF's model-error component at a fixed level: offsets per bin of the mean torque."""
-
-    def __init__(self, residual: Any, level: float) -> None:
-        p = np.asarray(residual.probabilities, dtype=float)
-        lo, hi = 0.5 * (1.0 - level), 0.5 * (1.0 + level)
-        if lo < p[0] - 1e-12 or hi > p[-1] + 1e-12:
-            raise ConfigError(
-                f"a {100 * level:g} % band needs residual quantiles at {lo:g} and {hi:g}; the "
-                f"subject stores {p[0]:g}..{p[-1]:g}"
-            )
-        q = np.asarray(residual.quantiles, dtype=float)
-        q_lo = np.array([np.interp(lo, p, row) for row in q])
-        self.mid = np.array([np.interp(0.5, p, row) for row in q])
-        q_hi = np.array([np.interp(hi, p, row) for row in q])
-        self.a_lo = self.mid - q_lo
-        self.a_hi = q_hi - self.mid
-        self.edges = np.asarray(residual.edges, dtype=float)
 
 
 class EnsembleStepper:
@@ -106,7 +86,7 @@ class EnsembleStepper:
         ens = subject.ensemble
         residual = ens.residual if ens is not None else {}
         self._residual = [
-            _LevelResidual(residual[d], self.level) if d in (residual or {}) else None
+            LevelResidual.at_level(residual[d], self.level) if d in (residual or {}) else None
             for d in first.dof_names
         ]
         self._members = np.zeros((len(self.steppers), len(first.dof_names)))
