@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from nmbc.runtime.stages import WrappedAssistance
+
 __all__ = ["OnlineModel", "TransparentAssistance"]
 
 log = logging.getLogger(__name__)
@@ -146,21 +148,14 @@ class OnlineModel:
         return torques
 
 
-class TransparentAssistance:
+class TransparentAssistance(WrappedAssistance):
     """The assistance stage held at zero until :attr:`OnlineModel.may_assist` (module
     docstring); everything else is the inner stage's."""
 
     def __init__(self, inner: Any, model: OnlineModel, calibrator: Any) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.model = model
         self.calibrator = calibrator
-        self.dof_names = tuple(inner.dof_names)
-
-    def warm_up(self) -> None:
-        """The inner stage's warm-up."""
-        warm = getattr(self.inner, "warm_up", None)
-        if warm is not None:
-            warm()
 
     def step(self, biological: np.ndarray, age: float) -> np.ndarray:
         """Commands (N·m): the inner stage's on zero torque while transparent."""
@@ -171,24 +166,6 @@ class TransparentAssistance:
     def confirm(self) -> None:
         """The operator allows assistance (takes effect once a candidate is accepted)."""
         self.calibrator.confirm()
-
-    def trip(self, cause: str) -> None:
-        """Latch an external fault on the inner stage."""
-        self.inner.trip(cause)
-
-    def reset(self) -> None:
-        """Clear the inner stage's faults."""
-        self.inner.reset()
-
-    @property
-    def faulted(self) -> bool:
-        """The inner stage's own fault."""
-        return bool(getattr(self.inner, "faulted", False))
-
-    @property
-    def fault_reason(self) -> str:
-        """The inner stage's fault, for people."""
-        return str(getattr(self.inner, "fault_reason", ""))
 
 
 def build_online_calibration(

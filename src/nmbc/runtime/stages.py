@@ -27,6 +27,7 @@ __all__ = [
     "EmgStreamStage",
     "EnsembleTorqueModel",
     "PassThroughStage",
+    "WrappedAssistance",
     "build_assistance",
     "build_emg_stage",
     "build_model",
@@ -159,7 +160,40 @@ class EnsembleTorqueModel:
         return np.concatenate([frame.mean, frame.lower, frame.upper])
 
 
-class BandAwareAssistance:
+class WrappedAssistance:
+    """An assistance stage that changes only the torque its inner stage is given; warm-up,
+    faults and resets are the inner stage's (subclasses define :meth:`step`)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.dof_names = tuple(inner.dof_names)
+
+    def warm_up(self) -> None:
+        """The inner stage's warm-up."""
+        warm = getattr(self.inner, "warm_up", None)
+        if warm is not None:
+            warm()
+
+    def trip(self, cause: str) -> None:
+        """Latch an external fault on the inner stage."""
+        self.inner.trip(cause)
+
+    def reset(self) -> None:
+        """Clear the inner stage's faults."""
+        self.inner.reset()
+
+    @property
+    def faulted(self) -> bool:
+        """The inner stage's own fault (a wrapper never faults by itself)."""
+        return bool(getattr(self.inner, "faulted", False))
+
+    @property
+    def fault_reason(self) -> str:
+        """The inner stage's fault, for people."""
+        return str(getattr(self.inner, "fault_reason", ""))
+
+
+class BandAwareAssistance(WrappedAssistance):
     """An assistance stage whose input is scaled by the band rule (:mod:`nmbc.control.
     band_rule`): ``inner.step(s · τ̄)``, so the command is ``ratio · s · τ̄`` with the inner
     stage's hard limit, rate limit and faults unchanged, and never above what the ratio alone
@@ -168,22 +202,15 @@ class BandAwareAssistance:
     """
 
     def __init__(self, inner: Any, model: EnsembleTorqueModel, rule: Any, period: float) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.model = model
         self.rule = rule
         self.period = float(period)
-        self.dof_names = tuple(inner.dof_names)
         missing = [d for d in self.dof_names if d not in model.base_dof_names]
         if missing:
             raise ConfigError(f"band-aware assistance: {', '.join(missing)} not in the model")
         self._cols = np.array([model.base_dof_names.index(d) for d in self.dof_names])
         self.last_scale = np.zeros(len(self.dof_names))
-
-    def warm_up(self) -> None:
-        """The inner stage's warm-up (the rule is numpy, nothing to compile)."""
-        warm = getattr(self.inner, "warm_up", None)
-        if warm is not None:
-            warm()
 
     def step(self, biological: np.ndarray, age: float) -> np.ndarray:
         """Commands (N·m) for the mean torques of :attr:`dof_names`, ``age`` s old."""
@@ -194,24 +221,10 @@ class BandAwareAssistance:
         scaled = np.where(np.isfinite(biological), s * biological, biological)
         return self.inner.step(scaled, age)
 
-    def trip(self, cause: str) -> None:
-        """Latch an external fault on the inner stage."""
-        self.inner.trip(cause)
-
     def reset(self) -> None:
         """Clear the inner stage's faults and the rule's release state."""
-        self.inner.reset()
+        super().reset()
         self.rule.reset()
-
-    @property
-    def faulted(self) -> bool:
-        """The inner stage's own fault (the rule never faults)."""
-        return bool(getattr(self.inner, "faulted", False))
-
-    @property
-    def fault_reason(self) -> str:
-        """The inner stage's fault, for people."""
-        return str(getattr(self.inner, "fault_reason", ""))
 
 
 def build_model(subject: Any) -> Any:
