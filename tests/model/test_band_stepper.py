@@ -9,32 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from model.walking import generic_ensemble, leg_walking
 from nmbc.control.band_rule import BandRule, band_scale
 from nmbc.errors import ConfigError
 from nmbc.io.trial import Signals, Trial
-from nmbc.model.band import estimate_band, fit_residual
+from nmbc.model.band import estimate_band
 from nmbc.model.band_stepper import EnsembleStepper
-from nmbc.model.subject import Subject, ensemble_subject
-from nmbc.virtual.person import generic_subject
-
-
-def _member(base: Subject, strength: float, delay: float) -> Subject:
-    raw = base.data.model_dump(exclude_none=True)
-    for name in ("soleus_r", "med_gas_r", "soleus_l"):
-        raw["muscles"][name]["strength"] = strength
-    raw["muscles"]["tib_ant_r"]["delay"] = delay
-    return Subject.from_dict(raw, base.path)
-
-
-def generic_ensemble() -> Subject:
-    """Three members of the shipped generic subject (strengths, a delay) with a stored model
-    error on the right ankle (also used by tests/runtime/test_band_session.py)."""
-    g = generic_subject()
-    members = [_member(g, 1.0, 0.0), _member(g, 1.25, 0.02), _member(g, 0.8, 0.01)]
-    rng = np.random.default_rng(3)
-    pred = rng.uniform(-80.0, 10.0, 2000)
-    res = {"ankle_angle_r": fit_residual(pred, rng.normal(2.0 + 0.05 * pred, 4.0))}
-    return ensemble_subject(members, seeds=[0, 1, 2], method="test", residual=res)
+from nmbc.model.subject import Subject
 
 
 @pytest.fixture(scope="module")
@@ -46,17 +27,9 @@ def _walking(subject: Subject, n: int = 300) -> Trial:
     from nmbc.model.emgdriven import EmgDrivenModel
 
     model = EmgDrivenModel(subject)
-    coords = tuple(model.geometry.coordinate_names)
+    coords, ch = tuple(model.geometry.coordinate_names), model.channel_names
     t = np.arange(n) / 100.0
-    ph = 2 * np.pi * t / 1.1
-    q = np.empty((n, len(coords)))
-    for j, c in enumerate(coords):
-        shift = 0.0 if c.endswith("_r") else np.pi
-        q[:, j] = np.radians((-30 + 25 * np.cos(ph + shift)) if "knee" in c
-                             else (5 + 12 * np.sin(ph + shift)))  # fmt: skip
-    ch = model.channel_names
-    env = np.array([0.05 + 0.5 * np.clip(np.sin(ph + 0.4 * k), 0, None) ** 2
-                    for k in range(len(ch))]).T  # fmt: skip
+    env, q = leg_walking(ch, coords, t)
     return Trial("walk", t, Signals(ch, env, "emg"), Signals(coords, q, "ik"), None, None)
 
 

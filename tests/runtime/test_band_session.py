@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from model.test_band_stepper import generic_ensemble
+from model.walking import generic_ensemble, leg_walking
 from nmbc.control.band_rule import band_scale
 from nmbc.errors import ConfigError
 from nmbc.io.trial import Signals, Trial
@@ -21,21 +21,6 @@ from nmbc.runtime import CallbackSink, FeedSource, Session, SimulatedClock, stag
 
 T0 = 200.0
 LIMIT, RATE, RATIO, RELEASE = 40.0, 1000.0, 0.5, 0.2
-
-
-def _inputs(channels, coords, duration: float, rate: float = 100.0):
-    rng = np.random.default_rng(1)
-    t = T0 + np.arange(int(duration * rate)) / rate
-    ph = 2 * np.pi * (t - T0) / 1.1
-    q = np.empty((t.size, len(coords)))
-    for j, c in enumerate(coords):
-        shift = 0.0 if c.endswith("_r") else np.pi
-        q[:, j] = np.radians((-30 + 25 * np.cos(ph + shift)) if "knee" in c
-                             else (5 + 12 * np.sin(ph + shift)))  # fmt: skip
-    env = np.array([0.05 + 0.5 * np.clip(np.sin(ph + 0.4 * k), 0, None) ** 2
-                    for k in range(len(channels))]).T  # fmt: skip
-    env += rng.uniform(0.0, 1e-4, env.shape)  # real envelopes never repeat a value exactly
-    return t, env, q
 
 
 def test_ensemble_session_publishes_the_band_and_assists_what_it_is_sure_of():
@@ -47,7 +32,8 @@ def test_ensemble_session_publishes_the_band_and_assists_what_it_is_sure_of():
                                *(f"{d}_band_upper" for d in dofs))  # fmt: skip
     clock = SimulatedClock(T0)
     duration = 3.0
-    t, env, q = _inputs(model.channel_names, model.coordinate_names, duration + 0.5)
+    t = T0 + np.arange(int((duration + 0.5) * 100)) / 100.0
+    env, q = leg_walking(model.channel_names, model.coordinate_names, t, seed=1)
     emg = FeedSource("sim_emg", model.channel_names, 100.0, clock)
     ang = FeedSource("sim_angles", model.coordinate_names, 100.0, clock)
     emg.feed(env, t)

@@ -15,6 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from model.walking import leg_walking
 from nmbc.errors import ConfigError
 from nmbc.model.subject import Subject
 from nmbc.runtime import CallbackSink, FeedSource, SafetyConfig, Session, SimulatedClock, stages
@@ -78,29 +79,17 @@ class StandInCalibrator:
         self.closed = True
 
 
-def _inputs(channels, coords, duration: float, rate: float = 100.0):
-    rng = np.random.default_rng(2)
-    t = T0 + np.arange(int(duration * rate)) / rate
-    ph = 2 * np.pi * (t - T0) / 1.1
-    q = np.empty((t.size, len(coords)))
-    for j, c in enumerate(coords):
-        shift = 0.0 if c.endswith("_r") else np.pi
-        q[:, j] = np.radians((-30 + 25 * np.cos(ph + shift)) if "knee" in c
-                             else (5 + 12 * np.sin(ph + shift)))  # fmt: skip
-    env = np.array([0.05 + 0.5 * np.clip(np.sin(ph + 0.4 * k), 0, None) ** 2
-                    for k in range(len(channels))]).T  # fmt: skip
-    env += rng.uniform(0.0, 1e-4, env.shape)
-    tq = np.column_stack([-60 * np.clip(np.sin(ph), 0, None) + rng.normal(0, 0.1, t.size)])
-    return t, env, q, tq
-
-
 def test_transparent_then_swapped_then_assisted_within_the_limits(tmp_path):
     subject = generic_subject()
     cal = StandInCalibrator(subject, _stronger(subject, 2.0))
     probe = stages.build_model(subject)
     clock = SimulatedClock(T0)
     duration = 3.0
-    t, env, q, tq = _inputs(probe.channel_names, probe.coordinate_names, duration + 0.5)
+    t = T0 + np.arange(int((duration + 0.5) * 100)) / 100.0
+    env, q = leg_walking(probe.channel_names, probe.coordinate_names, t, seed=2)
+    ph = 2 * np.pi * (t - T0) / 1.1  # an ankle-moment-like torque stream
+    tq = np.column_stack([-60 * np.clip(np.sin(ph), 0, None)
+                          + np.random.default_rng(2).normal(0, 0.1, t.size)])  # fmt: skip
     emg = FeedSource("sim_emg", probe.channel_names, 100.0, clock)
     ang = FeedSource("sim_angles", probe.coordinate_names, 100.0, clock)
     torque = FeedSource("sim_torques", ("ankle_angle_r_moment",), 100.0, clock)
