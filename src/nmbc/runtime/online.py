@@ -103,10 +103,14 @@ class OnlineModel:
         self._hand_on()
 
     def _torque_at(self, t: float) -> np.ndarray | None:
+        # Newest first, and only back to half a frame before t: frames go on in time order,
+        # close to the newest torque, so a frame looks at a few samples, not the whole buffer.
         best, gap = None, math.inf
-        for ts, v in self._torques:
+        for ts, v in reversed(self._torques):
+            if ts < t - self._half_frame:
+                break
             d = abs(ts - t)
-            if d < gap:
+            if d <= gap:  # on a tie the older sample, as a forward scan would pick
                 best, gap = v, d
         return best if gap <= self._half_frame else None
 

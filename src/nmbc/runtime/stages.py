@@ -246,7 +246,7 @@ def build_model(subject: Any) -> Any:
         from nmbc.model.band_stepper import EnsembleStepper
 
         for member in subject.members()[1:]:
-            EmgDrivenModel(member).kinematics(
+            EmgDrivenModel(member, geometry=model.geometry).kinematics(
                 Signals(names, np.zeros((1, len(names))), "the neutral pose")
             )
         ens = EnsembleStepper(subject)
