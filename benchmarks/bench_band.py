@@ -24,7 +24,6 @@ import argparse
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,15 +99,14 @@ def main() -> int:
     import numpy as np
 
     from nmbc.calibration import CalibrationSettings, Calibrator
+    from nmbc.calibration.calibrator import with_budget
     from nmbc.distributed import dask_client
     from nmbc.io.trial import load_trial
     from nmbc.model.band import band_scores, estimate_band
 
     settings = CalibrationSettings(dofs=[DOF], random_state=0)
     if args.budget is not None:
-        settings = replace(
-            settings, annealing=replace(settings.annealing, max_evaluations=args.budget)
-        )
+        settings = with_budget(settings, args.budget)
     tests = {name: load_trial(f"{LOW}/{spec}") for name, spec in HELD_OUT.items()}
     cases = dict(list(CASES.items())[:1]) if args.no_cross else CASES
     print(f"band benchmark: {args.members} members, {args.tendon} tendon, "

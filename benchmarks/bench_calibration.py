@@ -100,19 +100,17 @@ def main() -> int:
     if not LOW.exists():
         print(f"shared data not found at {LOW}: nothing to benchmark")
         return 0
-    from dataclasses import replace
 
     from nmbc.calibration import CalibrationSettings, Calibrator
+    from nmbc.calibration.calibrator import with_budget
 
     settings = CalibrationSettings(dofs=["ankle_angle_r"], random_state=args.seed)
     if args.budget is not None:
-        settings = replace(
-            settings, annealing=replace(settings.annealing, max_evaluations=args.budget)
-        )
+        settings = with_budget(settings, args.budget)
     with tempfile.TemporaryDirectory() as tmp:
         start = starting_subject(Path(tmp), args.tendon)
         t0 = time.perf_counter()
-        warm = replace(settings, annealing=replace(settings.annealing, max_evaluations=50))
+        warm = with_budget(settings, 50)
         Calibrator(warm).fit(start, [f"{LOW / 'walk36'}@0:1"])
         print(f"JIT warm-up (compile or load from cache): {time.perf_counter() - t0:.1f} s; "
               f"{load()}")  # fmt: skip

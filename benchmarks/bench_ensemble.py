@@ -22,7 +22,6 @@ import os
 import resource
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,14 +74,13 @@ def main() -> int:
     import numba
 
     from nmbc.calibration import CalibrationSettings, Calibrator
+    from nmbc.calibration.calibrator import with_budget
     from nmbc.distributed import dask_client
     from nmbc.io.trial import load_trial
 
     settings = CalibrationSettings(dofs=["ankle_angle_r"], random_state=0)
     if args.budget is not None:
-        settings = replace(
-            settings, annealing=replace(settings.annealing, max_evaluations=args.budget)
-        )
+        settings = with_budget(settings, args.budget)
     trials = [load_trial(f"{LOW}/{t}") for t in TRAIN]
     import tempfile
 

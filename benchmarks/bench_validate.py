@@ -66,13 +66,12 @@ def main() -> int:
         print(f"shared data not found at {LOW}: nothing to benchmark")
         return 0
     from nmbc.calibration import CalibrationSettings
+    from nmbc.calibration.calibrator import with_budget
     from nmbc.calibration.validation import Validator
 
     settings = CalibrationSettings(dofs=["ankle_angle_r"], random_state=args.seed)
     if args.budget is not None:
-        settings = replace(
-            settings, annealing=replace(settings.annealing, max_evaluations=args.budget)
-        )
+        settings = with_budget(settings, args.budget)
     old = replace(settings, floor_rise=None)  # the calibration before issue 16
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -82,7 +81,7 @@ def main() -> int:
         # The imported subject's geometry path is relative to its file: load it from there.
         ref = load_subject(save_subject(ceinms_subject(folder), folder / "ceinms.toml"))
         t0 = time.perf_counter()
-        warm = replace(settings, annealing=replace(settings.annealing, max_evaluations=50))
+        warm = with_budget(settings, 50)
         Validator(warm, reference=ref).run(start, [f"{LOW / 'walk36'}@0:1"],
                                            [f"{LOW / 'walk45'}@0:1"])  # fmt: skip
         print(f"JIT warm-up (compile or load from cache): {time.perf_counter() - t0:.1f} s; "
