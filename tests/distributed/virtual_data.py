@@ -8,40 +8,23 @@ from dataclasses import replace
 
 import numpy as np
 
+from calibration.virtual_walk import strength_subject, walking_trial
 from nmbc.calibration import AnnealingSettings, CalibrationSettings, ParameterSpec
 from nmbc.io.trial import Signals, Trial
 from nmbc.model.emgdriven import EmgDrivenModel
 from nmbc.model.subject import Subject
-from nmbc.virtual.person import generic_subject
-from nmbc.virtual.templates import gait_phase, gait_template
 
 TRUTH = {"soleus": 0.6, "med_gas": 1.2, "lat_gas": 0.9, "tib_ant": 0.7}
 NOISE_NM = 3.0
 
 
 def subject(strengths: dict[str, float]) -> Subject:
-    g = generic_subject()
-    muscles = {
-        n: m.model_copy(update={"strength": strengths.get(n[:-2], 0.8), "shape_factor": -1.0})
-        for n, m in g.data.muscles.items()
-    }
-    model = g.data.model.model_copy(update={"tendon": "stiff"})
-    return Subject(g.data.model_copy(update={"muscles": muscles, "model": model}), g.path)
+    return strength_subject(strengths)
 
 
 def trial(name: str, seconds: float, noise_seed: int, speed: float = 0.5) -> Trial:
-    t = np.arange(0.0, seconds, 0.01)
-    tpl = gait_template(speed, 0.0)
-    emg, names, ang = [], [], {}
-    for side, shift in (("r", 0.0), ("l", 0.5)):
-        phase = gait_phase(t, np.full(t.size, speed), shift)
-        for m in ("soleus", "med_gas", "lat_gas", "tib_ant"):
-            names.append(f"{m}_{side}")
-            emg.append(tpl.emg(m, phase))
-        ang[f"ankle_angle_{side}"] = tpl.ankle_angle(phase)
-        ang[f"knee_angle_{side}"] = tpl.knee_angle(phase)
-    tr = Trial(name, t, Signals(tuple(names), np.column_stack(emg), "virtual"),
-               Signals(tuple(ang), np.column_stack(list(ang.values())), "virtual"))  # fmt: skip
+    tr = walking_trial(name, speed, seconds)
+    t = tr.time
     tau = EmgDrivenModel(subject(TRUTH)).estimate(tr).torques
     rng = np.random.default_rng(noise_seed)
     e = np.zeros(tau.values.shape)
