@@ -214,27 +214,13 @@ def offline(model, trial, repeats: int = 7) -> dict:
 
 def streaming(model, trial, repeats: int = 3) -> dict:
     """``ModelStepper.step`` µs per frame: p50, p99 (median over runs), p99 of the per-frame
-    minimum over runs (the step's own time)."""
-    stepper = model.stepper()
+    minimum over runs (the step's own time); ``bench_model.bench_streaming`` on the trial."""
+    from bench_model import bench_streaming
+
     env = np.ascontiguousarray(trial.emg.select(model.channel_names), dtype=np.float64)
     q = np.ascontiguousarray(trial.angles.select(model.coordinate_names), dtype=np.float64)
-    n = env.shape[0]
-    for i in range(500):
-        stepper.step(env[i], q[i], 0.01)
-    clock = time.perf_counter_ns
-    runs = []
-    for _ in range(repeats):
-        stepper.reset()
-        times = np.empty(n)
-        for i in range(n):
-            t0 = clock()
-            stepper.step(env[i], q[i], 0.01)
-            times[i] = clock() - t0
-        runs.append(times / 1e3)
-    own = np.min(np.vstack(runs), axis=0)
-    return {"p50": float(np.median([np.percentile(r, 50) for r in runs])),
-            "p99": float(np.median([np.percentile(r, 99) for r in runs])),
-            "p99_own": float(np.percentile(own, 99))}  # fmt: skip
+    r = bench_streaming(model, env, q, n_warm=500, repeats=repeats)
+    return {k: r[k] for k in ("p50", "p99", "p99_own")}
 
 
 def calibration_rate(mode: str, tendon: str, folder: Path, seconds: float = 3.0) -> dict:
