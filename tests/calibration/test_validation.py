@@ -10,8 +10,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_two_legs import _subject, _trial
+from test_two_legs import _trial
 
+from calibration.virtual_walk import strength_subject
 from nmbc.calibration import AnnealingSettings, CalibrationSettings, ParameterSpec
 from nmbc.calibration.validation import Validator, check_disjoint, peak_lag
 from nmbc.errors import DataError
@@ -30,7 +31,7 @@ def _with_torque(trial: Trial, model: EmgDrivenModel) -> Trial:
 
 @pytest.fixture(scope="module")
 def virtual():
-    true = _subject(TRUTH)
+    true = strength_subject(TRUTH)
     model = EmgDrivenModel(true)
     slow = _with_torque(_trial(0.5), model)
     fast = _with_torque(replace(_trial(0.7), name="virtual_0.7"), model)
@@ -50,7 +51,9 @@ def _settings(**kw) -> CalibrationSettings:
 
 def test_calibrated_on_one_speed_recovers_the_other(virtual, tmp_path) -> None:
     true, slow, fast = virtual
-    split = Validator(_settings(), reference=true).run(_subject({}), [slow], [fast], tmp_path)
+    split = Validator(_settings(), reference=true).run(
+        strength_subject({}), [slow], [fast], tmp_path
+    )
     (row,) = split.rows()
     assert set(row) >= CONTRACT
     assert row["trial"] == "virtual_0.7" and row["dof"] == "ankle_angle_r"
@@ -72,7 +75,7 @@ def test_calibrated_on_one_speed_recovers_the_other(virtual, tmp_path) -> None:
 def test_leave_one_out_runs_every_split(virtual) -> None:
     _, slow, fast = virtual
     report = Validator(replace(_settings(), annealing=AnnealingSettings(max_evaluations=300))
-                       ).leave_one_out(_subject({}), [slow, fast])  # fmt: skip
+                       ).leave_one_out(strength_subject({}), [slow, fast])  # fmt: skip
     assert [(s.train, s.test) for s in report.splits] == [
         (("virtual_0.7",), ("virtual_0.5",)),
         (("virtual_0.5",), ("virtual_0.7",)),
@@ -84,15 +87,15 @@ def test_trial_without_inverse_dynamics_names_trial_and_dof(virtual) -> None:
     _, slow, fast = virtual
     bare = replace(fast, torques=Signals(("knee_angle_r",), np.zeros((fast.n_frames, 1)), "id"))
     with pytest.raises(DataError, match=r"test trial 'virtual_0.7'.*'ankle_angle_r'"):
-        Validator(_settings()).run(_subject({}), [slow], [bare])
+        Validator(_settings()).run(strength_subject({}), [slow], [bare])
     with pytest.raises(DataError, match=r"train trial 'virtual_0.7'.*'ankle_angle_r'"):
-        Validator(_settings()).run(_subject({}), [bare], [slow])
+        Validator(_settings()).run(strength_subject({}), [bare], [slow])
 
 
 def test_overlapping_windows_of_one_recording_are_refused(walk36) -> None:
     spec_a, spec_b, spec_c = f"{walk36}@0:40", f"{walk36}@30:50", f"{walk36}@40:61"
     with pytest.raises(DataError) as err:
-        Validator(_settings()).run(_subject({}), [spec_a], [spec_b])
+        Validator(_settings()).run(strength_subject({}), [spec_a], [spec_b])
     assert spec_a in str(err.value) and spec_b in str(err.value)
     # Half-open windows that meet at 40 s share no frame.
     check_disjoint([(spec_a, load_trial(spec_a))], [(spec_c, load_trial(spec_c))])
