@@ -114,6 +114,9 @@ def test_import_ceinms_rt_subject(lowerlimb: Path, tmp_path: Path) -> None:
     xml = lowerlimb / "model" / "subjectCalibrated_ceinms.xml"
     s = import_ceinms_subject(xml, tmp_path / "geo.json", tmp_path / "sub" / "s.toml")
     assert s.data.geometry == "../geo.json"
+    # The returned subject resolves that relative path as the file it is written to would,
+    # wherever the caller's working directory is.
+    assert s.geometry_path == tmp_path / "geo.json"
     assert len(s.muscle_names) == 11 and s.muscle_names[0] == "semimem_r"
     sol = s.data.muscles["soleus_r"]
     assert sol.pennation_angle == pytest.approx(math.radians(24.9999998282))

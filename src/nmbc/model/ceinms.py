@@ -269,7 +269,9 @@ def import_ceinms_subject(
         description=f"Imported from CEINMS subject {path.name}",
         curves=_curves(default, path),
     )
-    return subject
+    # The geometry path is relative to output's folder: the subject is that file's, so that it
+    # resolves there before it is saved too (not against the caller's working directory).
+    return subject if output is None else Subject(subject.data, Path(output))
 
 
 def read_ceinms_max_emg(xml_path: str | PathLike[str], channels: list[str]) -> dict[str, float]:
