@@ -64,6 +64,7 @@ __all__ = [
     "OnlineCalibrator",
     "OnlineSettings",
     "OnlineStatus",
+    "torque_row",
 ]
 
 log = logging.getLogger(__name__)
@@ -240,6 +241,9 @@ class OnlineStatus:
         Candidates accepted and rejected so far.
     may_assist
         Transparent mode may end (module docstring).
+    dropped
+        Frames the loop could not hand over because the channel to a calibration process was
+        full (:class:`~nmbc.calibration.online_process.OnlineCalibratorProcess`; 0 in process).
     """
 
     state: str
@@ -253,6 +257,7 @@ class OnlineStatus:
     accepted: int
     rejected: int
     may_assist: bool
+    dropped: int = 0
 
     def line(self) -> str:
         """One status line."""
@@ -261,7 +266,32 @@ class OnlineStatus:
             f"online calibration: {self.state} ({self.reason}); {self.cycles} cycles; held-out "
             f"R² {r2}; accepted {self.accepted}, rejected {self.rejected}"
             + ("; assistance may start" if self.may_assist else "")
+            + (f"; {self.dropped} frames dropped (channel full)" if self.dropped else "")
         )
+
+
+def torque_row(
+    t: float, torques: Mapping[str, float], dofs: Sequence[str], columns: Sequence[str]
+) -> np.ndarray:
+    """A torque frame given as a mapping (by DOF or id.sto label) as the row of ``columns``
+    (N·m; NaN where not given).
+
+    Raises
+    ------
+    DataError
+        No torque for one of the fitted ``dofs`` (named).
+    """
+    row = np.full(len(columns), np.nan)
+    given = {_dof_name(k): v for k, v in torques.items()}
+    for d in dofs:
+        if d not in given:
+            raise DataError(
+                f"torque frame at t={t:.3f} s has no torque for fitted DOF '{d}'", column=d
+            )
+    for j, d in enumerate(columns):
+        if d in given:
+            row[j] = float(given[d])
+    return row
 
 
 def _dof_name(label: str) -> str:
@@ -551,18 +581,7 @@ class OnlineCalibrator:
         if not (t - self._last_t >= 0.999 / self._s.sample_rate):
             return
         if isinstance(torques, Mapping):
-            row = np.full(len(self._torque_dofs), np.nan)
-            given = {_dof_name(k): v for k, v in torques.items()}
-            for d in self.dofs_:
-                if d not in given:
-                    raise DataError(
-                        f"torque frame at t={t:.3f} s has no torque for fitted DOF '{d}'",
-                        column=d,
-                    )
-            for j, d in enumerate(self._torque_dofs):
-                if d in given:
-                    row[j] = float(given[d])
-            torques = row
+            torques = torque_row(t, torques, self.dofs_, self._torque_dofs)
         with self._lock:
             i = self._count % self._cap
             try:

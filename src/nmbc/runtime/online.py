@@ -1,7 +1,9 @@
 """Online calibration in the running loop (``nmbc run --calibrate-online``, issue 21).
 
 :class:`nmbc.calibration.online.OnlineCalibrator` does the work (gait cycles, the calibration on
-Dask, validation on held-out cycles) away from the loop. This module is what the loop runs:
+Dask, validation on held-out cycles) away from the loop, in a process of its own
+(:class:`nmbc.calibration.online_process.OnlineCalibratorProcess`), so that neither its
+bookkeeping nor its Dask client takes the loop's GIL. This module is what the loop runs:
 
 - :class:`OnlineModel`, the :class:`~nmbc.runtime.protocols.TorqueModel`: the transparent-mode
   stepper of the calibrator's starting subject. Before each frame it takes an accepted candidate
@@ -188,11 +190,14 @@ def build_online_calibration(
 
     The calibrated DOFs are ``assist`` (default: the model's ankles); the calibration settings are
     those of ``nmbc calibrate`` (``nmbc`` preset) with ``calibration_budget`` evaluations.
-    ``calibrator`` replaces the :class:`~nmbc.calibration.online.OnlineCalibrator` (tests); it is
-    started here either way. Returns ``(model, calibrator, aux_input)``.
+    The calibrator is an :class:`~nmbc.calibration.online_process.OnlineCalibratorProcess`
+    (the :class:`~nmbc.calibration.online.OnlineCalibrator` in a child process: the loop's
+    process only copies rows into a shared-memory ring and takes accepted subjects);
+    ``calibrator`` replaces it (tests); it is started here either way. Returns ``(model, calibrator, aux_input)``.
     """
     from nmbc.calibration.calibrator import CalibrationSettings
-    from nmbc.calibration.online import OnlineCalibrator, OnlineSettings
+    from nmbc.calibration.online import OnlineSettings
+    from nmbc.calibration.online_process import OnlineCalibratorProcess
     from nmbc.errors import ConfigError
     from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
     from nmbc.runtime.loop_config import AuxInput
@@ -210,7 +215,8 @@ def build_online_calibration(
             calibration_budget=calibration_budget,
             auto_assist=auto_assist,
         )
-        calibrator = OnlineCalibrator(
+        # In a process of its own: the bookkeeping and the Dask client off the loop's GIL.
+        calibrator = OnlineCalibratorProcess(
             subject, base.channel_names, tuple(base.coordinate_names),
             tuple(torque_source.channel_names), settings,
         )  # fmt: skip
