@@ -45,7 +45,6 @@ from typing import Any
 import numpy as np
 
 from nmbc.calibration.online import (
-    BUFFER_MARGIN_S,
     CandidateRecord,
     OnlineSettings,
     OnlineStatus,
@@ -171,7 +170,8 @@ def _child_main(
         if failed and st.state not in ("failed", "stopped"):
             st = replace(st, state="failed", reason=failed)
         key = (st.state, st.reason, st.cycles, st.calibrating, st.paused,
-               tuple(st.last_heldout_r2.items()), st.accepted, st.rejected, st.may_assist)  # fmt: skip
+               tuple(st.last_heldout_r2.items()), st.accepted, st.rejected,
+               st.may_assist)  # fmt: skip
         now = _time.monotonic()
         if force or key != sent_status or now - sent_at >= STATUS_EVERY_S:
             conn_out.send(("status", st))
@@ -313,11 +313,11 @@ class OnlineCalibratorProcess:
             "settings": s, "grf_names": self._grf_names, "client": self.client,
             "geometry": self.geometry,
         }  # fmt: skip
+        level = logging.getLogger("nmbc").getEffectiveLevel()
         # Not a daemon: the child's Dask LocalCluster starts worker processes of its own.
         self._proc = ctx.Process(
             target=_child_main,
-            args=(to_child_r, from_child_w, shm.name, rows, width, ctor,
-                  logging.getLogger("nmbc").getEffectiveLevel()),  # fmt: skip
+            args=(to_child_r, from_child_w, shm.name, rows, width, ctor, level),
             name="nmbc-online-calibration",
         )
         self._proc.start()
@@ -405,8 +405,8 @@ class OnlineCalibratorProcess:
             handed = subject if self.prepare is None else self.prepare(subject)
         except Exception as exc:  # not usable here: never handed to the loop
             log.error("online calibration: the accepted subject cannot be used: %s", exc)
-            self._status = replace(self._status, state="failed",
-                                   reason=f"the accepted subject cannot be used: {exc}")  # fmt: skip
+            why = f"the accepted subject cannot be used: {exc}"
+            self._status = replace(self._status, state="failed", reason=why)
             return
         with self._pending_lock:
             self.subject_ = subject

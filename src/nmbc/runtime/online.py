@@ -193,7 +193,8 @@ def build_online_calibration(
     The calibrator is an :class:`~nmbc.calibration.online_process.OnlineCalibratorProcess`
     (the :class:`~nmbc.calibration.online.OnlineCalibrator` in a child process: the loop's
     process only copies rows into a shared-memory ring and takes accepted subjects);
-    ``calibrator`` replaces it (tests); it is started here either way. Returns ``(model, calibrator, aux_input)``.
+    ``calibrator`` replaces it (tests); it is started here either way. Returns
+    ``(model, calibrator, aux_input)``.
     """
     from nmbc.calibration.calibrator import CalibrationSettings
     from nmbc.calibration.online import OnlineSettings
