@@ -480,7 +480,11 @@ class OnlineCalibratorProcess:
         t = float(time)
         if not (t - self._last_t >= 0.999 / self._s.sample_rate):
             return
-        if isinstance(torques, Mapping):
+        if (
+            torques is not None
+            and not isinstance(torques, np.ndarray)
+            and isinstance(torques, Mapping)
+        ):
             torques = torque_row(t, torques, self.dofs_, self._torque_dofs)
         ring = self._ring
         w = self._written
@@ -513,6 +517,8 @@ class OnlineCalibratorProcess:
 
     def take_accepted(self) -> Any:
         """As :meth:`OnlineCalibrator.take_accepted` (cheap)."""
+        if self._accepted_pending is None:  # the usual case, without the lock
+            return None
         with self._pending_lock:
             s, self._accepted_pending = self._accepted_pending, None
         return s

@@ -99,9 +99,13 @@ class OnlineModel:
 
     def on_torque_samples(self, values: np.ndarray, timestamps: np.ndarray, now: float) -> None:
         """The torque stream's new samples (an :class:`~nmbc.runtime.loop_config.AuxInput`)."""
-        for v, t in zip(values, timestamps, strict=True):
-            self._torques.append((float(t), np.array(v, dtype=float)))
-            self._newest_torque = max(self._newest_torque, float(t))
+        vals = np.array(values, dtype=float)  # a copy: the source may reuse its buffer
+        ts = np.asarray(timestamps, dtype=float)
+        if vals.shape[0] != ts.shape[0]:
+            raise ValueError(f"{vals.shape[0]} torque samples with {ts.shape[0]} time stamps")
+        if ts.size:
+            self._torques.extend(zip(ts.tolist(), vals, strict=True))
+            self._newest_torque = max(self._newest_torque, float(ts.max()))
         self._hand_on()
 
     def _torque_at(self, t: float) -> np.ndarray | None:
@@ -142,7 +146,7 @@ class OnlineModel:
         if self.on_swap is not None and self.stepper.time < self._settle_until:
             self.on_swap()  # the estimate is settling after a swap: no jump comparison
         torques = self.stepper.step(excitations, angles, dt)
-        self._last = np.where(np.isfinite(torques), torques, np.inf)
+        self._last = torques  # (NaN fails the swap's "below half the jump limit" test)
         t = self._sample_time if math.isfinite(self._sample_time) else self.stepper.time
         self._frames.append((t, np.array(excitations, dtype=float), np.array(angles, dtype=float)))
         self._hand_on()
