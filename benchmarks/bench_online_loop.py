@@ -16,7 +16,9 @@ streams, three times, each with a fresh replay:
    bookkeeping thread and Dask client there, as before the fix), for comparison
    (``--skip-inprocess`` leaves it out).
 
-Printed per run: missed deadlines %, the model step's wall time p50/p99 and its CPU time
+The loop runs at SCHED_FIFO priority where allowed, as ``nmbc run`` does by default; the
+platform floor (bench_runtime's SCHED_FIFO thread that only keeps a 1 kHz grid, 2 s) is measured
+before each run. Printed per run: missed deadlines %, the model step's wall time p50/p99 and its CPU time
 p50/p99 (the thread's own CPU clock: what the step costs, without the time the thread was not
 running), the loop process's CPU seconds, the candidates (fit windows, held-out R², accepted),
 swaps and the fraction of the run with a fit or a validation in flight, and the load average
@@ -42,6 +44,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "tests"))
 
 from bench_calibration import LOW, load, starting_subject  # noqa: E402
 
@@ -63,6 +66,9 @@ def start_replay(tag: str) -> tuple[subprocess.Popen, dict[str, str]]:
 def one_run(subject, mode: str, args, tmp: Path) -> dict:
     from nmbc.runtime.session import Session
 
+    from bench_runtime import platform_floor
+
+    floor = platform_floor(2.0)
     proc, streams = start_replay(uuid.uuid4().hex[:8])
     try:
         online = None
@@ -75,7 +81,7 @@ def one_run(subject, mode: str, args, tmp: Path) -> dict:
             }
         session = Session(
             subject, emg_stream=streams["emg"], angle_stream=streams["angles"],
-            support_ratio=0.3, command_path="python", resolve_timeout=30.0,
+            support_ratio=0.3, command_path="python", resolve_timeout=30.0, realtime=True,
             outlet_prefix=f"bench-online-{mode}", online=online,
         )  # fmt: skip
         if mode == "inprocess":
@@ -92,6 +98,7 @@ def one_run(subject, mode: str, args, tmp: Path) -> dict:
         out["cpu_s"] = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
         out["wall_s"] = wall
         out["load"] = load()
+        out["floor"] = floor
         if st is not None:
             oc = report.extra["online_calibration"]
             end = st.stream_time
@@ -191,6 +198,13 @@ def main() -> int:
             f"{_us(r, 'model_compute_cpu', 'p50_us'):8.1f} "
             f"{_us(r, 'model_compute_cpu', 'p99_us'):8.1f} {r['cpu_s']:10.1f} {busy:>5s}"
         )
+    floors = ", ".join(
+        f"{labels[m]} {rows[m]['floor']['missed_percent']:.2f} % (steal "
+        f"{rows[m]['floor']['steal_ms']:.0f} ms)" if rows[m]["floor"] else f"{labels[m]} -"
+        for m in modes
+    )
+    print(f"platform floor (a SCHED_FIFO thread keeping a 1 kHz grid, 2 s before each run), "
+          f"missed %: {floors}")  # fmt: skip
     for mode in modes:
         r = rows[mode]
         if "online" not in r:

@@ -302,6 +302,7 @@ class OnlineCalibratorProcess:
         self._ring = _Ring(shm, rows, width)
         self._ring.counters[:] = 0
         self._written = 0
+        self._read = 0  # the reader's count as last read (it only grows)
         self.dropped_ = 0
         self._last_t = -math.inf
         ctx = mp.get_context("spawn")
@@ -488,10 +489,12 @@ class OnlineCalibratorProcess:
             torques = torque_row(t, torques, self.dofs_, self._torque_dofs)
         ring = self._ring
         w = self._written
-        if w - int(ring.counters[1]) >= ring.rows:
-            self.dropped_ += 1
-            self._last_t = t
-            return
+        if w - self._read >= ring.rows:  # full as last seen: look again at the reader's count
+            self._read = int(ring.counters[1])
+            if w - self._read >= ring.rows:
+                self.dropped_ += 1
+                self._last_t = t
+                return
         row = ring.data[w % ring.rows]
         se, sa, st, sg = self._slices
         try:

@@ -13,9 +13,11 @@ bookkeeping nor its Dask client takes the loop's GIL. This module is what the lo
   about half a second (< 1 % of the peak after 0.5 s on walk36): for ``settle_s`` after a swap
   the safety monitor forgets the previous estimate at every frame (no jump comparison; the
   finiteness check stays), and while assisting a swap waits until every estimate is below half
-  the jump limit (swing), where the rate limit bounds what the command can do. After
-  each frame it hands the frame to the calibrator, paired with the inverse-dynamics torque sample
-  of the same time stamp (a frame waits up to ``pair_timeout`` s for its torque, then goes without).
+  the jump limit (swing), where the rate limit bounds what the command can do. It keeps each
+  frame and hands it to the calibrator, paired with the inverse-dynamics torque sample of the
+  same time stamp, when that sample comes (in the torque input's callback, so that the pairing
+  and the push are not part of the model's step); a frame waits up to ``pair_timeout`` s for its
+  torque, then goes without.
 - :class:`TransparentAssistance`: the assistance stage with its input held at zero until the
   calibrator allows assistance (a candidate accepted, and the operator's ``c`` + Enter, or the
   held-out R² over the threshold with ``--auto-assist``); then the inner stage's rate limit
@@ -148,8 +150,12 @@ class OnlineModel:
         torques = self.stepper.step(excitations, angles, dt)
         self._last = torques  # (NaN fails the swap's "below half the jump limit" test)
         t = self._sample_time if math.isfinite(self._sample_time) else self.stepper.time
-        self._frames.append((t, np.array(excitations, dtype=float), np.array(angles, dtype=float)))
-        self._hand_on()
+        frames = self._frames
+        frames.append((t, np.array(excitations, dtype=float), np.array(angles, dtype=float)))
+        # The frames go on when their torque comes (on_torque_samples, the torque input's
+        # callback: not in the model's step); here only when it is late (a silent stream).
+        if t - frames[0][0] >= self.pair_timeout:
+            self._hand_on()
         # Once allowed, assistance stays allowed; until then ask every tenth frame (status()
         # takes the calibrator's lock and builds a record: too dear for every frame).
         self._frame_count += 1

@@ -64,6 +64,7 @@ from nmbc.virtual.protocol import Protocol
 __all__ = [
     "ClosedLoop",
     "LoopResult",
+    "OnlineHooks",
     "calibration_trials",
     "fit_mvc",
     "with_mvc",
@@ -305,11 +306,20 @@ class ClosedLoop:
         self._dof = [self._true.dof_names.index(f"ankle_angle_{s}") for s in SIDES]
 
     def run(
-        self, protocol: Protocol, rng: np.random.Generator, progress: Progress = _noop
+        self,
+        protocol: Protocol,
+        rng: np.random.Generator,
+        progress: Progress = _noop,
+        online: OnlineHooks | None = None,
     ) -> LoopResult:
         """Walk the protocol once; returns the session's frames.
 
         ``progress(fraction)`` is called every 1000 frames with the fraction of the session done.
+        With ``online`` (:class:`OnlineHooks`, the demo's ``--online-calibration``) NMBC's model
+        is ``online.model`` (an :class:`~nmbc.runtime.online.OnlineModel`: transparent mode,
+        swaps of accepted candidates) fed the person's measured torque, the assistance input is
+        held at zero until ``online.model.may_assist``, and every 1 kHz command tick is kept
+        (:attr:`OnlineHooks.ticks`); without it the loop is exactly the offline demo's.
         """
         person = self.person
         n = math.floor(protocol.duration * wk.MODEL_RATE)
@@ -327,6 +337,9 @@ class ClosedLoop:
         est, oracle = self._nmbc, self._oracle
         for stepper in (true, free, passive, est, oracle):
             stepper.reset()
+        if online is not None:
+            est = online.model.stepper  # forces from the running (swapped) model
+            online.begin(n, data, time)
 
         delay_frames = max(1, round(person.response_delay * wk.MODEL_RATE))
         # what the person senses reaches them response_delay later: a ring of frames
@@ -400,14 +413,21 @@ class ClosedLoop:
             prev_drive = actual
 
             # NMBC: the calibrated model, then assistance and the actuator at 1 kHz
-            te = est.step(exc, q, FRAME_DT)
+            if online is None:
+                te = est.step(exc, q, FRAME_DT)
+            else:
+                te = online.step(k, exc, q, tq_true[k])
             to = oracle.step(exc, q, FRAME_DT)
             forces[k] = est.last().forces
             for j in range(2):
                 tau = te[self._dof[j]]
                 tq_est[k, j] = tau
                 tq_oracle[k, j] = to[self._dof[j]]
+                if online is not None and not online.model.may_assist:
+                    tau = 0.0  # transparent mode: the assistance input is held at zero
                 ref = assist[j].run(np.full(TICKS, tau))
+                if online is not None:
+                    online.ticks[k * TICKS : (k + 1) * TICKS, j] = ref
                 m = float(np.max(np.abs(ref)))
                 max_cmd = m if m > max_cmd else max_cmd
                 qa = np.linspace(prev_q[self._ankle[j]], q[self._ankle[j]], TICKS + 1)
@@ -443,6 +463,7 @@ class ClosedLoop:
         )
 
     def _nmbc_mvc(self) -> np.ndarray:
+        # (the MVC peaks are the person's: the same in every online candidate)
         return self._nmbc.model.subject.mvc()
 
     def _scaled(self, drive: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -450,6 +471,70 @@ class ClosedLoop:
         for j in range(2):
             out[self._side_channels[j]] *= s[j]
         return out
+
+
+class OnlineHooks:
+    """What :meth:`ClosedLoop.run` needs for an online calibration (``nmbc demo
+    --online-calibration``; :mod:`nmbc.virtual.online`).
+
+    Parameters
+    ----------
+    model
+        The :class:`~nmbc.runtime.online.OnlineModel` (stepper of the calibrator's transparent
+        subject, the calibrator).
+    calibrator
+        Its started :class:`~nmbc.calibration.online.OnlineCalibrator`, polled every
+        ``poll_every_s`` of stream time; the loop waits for the work in flight then (simulated
+        time: a calibration takes no stream time here).
+    torque_rng
+        The measurement noise and heel-strike artefacts of the torque stream
+        (:func:`nmbc.virtual.walking.measured_torque`), drawn apart from the loop's generator.
+
+    Attributes
+    ----------
+    ticks
+        Every 1 kHz command, N·m, ``(n_frames * TICKS, 2)`` (r, l).
+    allowed_at
+        Frame index from which assistance was allowed (``None``: never).
+    """
+
+    def __init__(
+        self, model, calibrator, torque_rng: np.random.Generator, poll_every_s: float = 0.5
+    ) -> None:
+        self.model = model
+        self.calibrator = calibrator
+        self.torque_rng = torque_rng
+        self.poll_every_s = float(poll_every_s)
+        self.allowed_at: int | None = None
+        self.ticks = np.zeros((0, 2))
+        self._next_poll = self.poll_every_s
+
+    def begin(self, n: int, data: wk.WalkingData, time: np.ndarray) -> None:
+        """Before the first frame: the torque stream's measurement error for the session."""
+        self.ticks = np.zeros((n * TICKS, 2))
+        self._time = time
+        # measured = true + noise + heel-strike artefacts: the error part, drawn once
+        self._error = np.column_stack([
+            wk.measured_torque(np.zeros(n), time, data.heel_strikes[s], self.torque_rng)
+            for s in SIDES
+        ])  # fmt: skip
+
+    def step(self, k: int, exc: np.ndarray, q: np.ndarray, true_torque: np.ndarray) -> np.ndarray:
+        """Frame ``k``: its measured torque sample, the model's step, the calibrator's poll."""
+        t = float(self._time[k])
+        # the torque stream (channels ankle_angle_r_moment, ankle_angle_l_moment)
+        self.model.on_torque_samples((true_torque + self._error[k])[None], np.array([t]), t)
+        self.model.note_sample_time(t)
+        torques = self.model.step(exc, q, FRAME_DT)
+        if self.allowed_at is None and self.model.may_assist:
+            self.allowed_at = k  # this frame's assistance input is already the estimate
+        if t >= self._next_poll:
+            self._next_poll += self.poll_every_s
+            cal = self.calibrator
+            cal.poll()
+            if cal.busy():
+                cal.wait()
+        return torques
 
 
 # -- recordings -----------------------------------------------------------------------------------
