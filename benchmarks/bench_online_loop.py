@@ -17,9 +17,9 @@ streams, three times, each with a fresh replay:
    (``--skip-inprocess`` leaves it out).
 
 The loop runs at SCHED_FIFO priority where allowed, as ``nmbc run`` does by default; the
-platform floor (bench_runtime's SCHED_FIFO thread that only keeps a 1 kHz grid, 2 s) is measured
-before each run. Printed per run: missed deadlines %, the model step's wall time p50/p99 and its CPU time
-p50/p99 (the thread's own CPU clock: what the step costs, without the time the thread was not
+platform floor (bench_runtime's SCHED_FIFO thread that only keeps a 1 kHz grid, 2 s) is
+measured before each run. Printed per run: missed deadlines %, the model step's wall time
+p50/p99 and its CPU time p50/p99 (the thread's own CPU clock: what the step costs, without the time the thread was not
 running), the loop process's CPU seconds, the candidates (fit windows, held-out R², accepted),
 swaps and the fraction of the run with a fit or a validation in flight, and the load average
 (the machine is shared: wall figures move with what else runs).
@@ -64,9 +64,8 @@ def start_replay(tag: str) -> tuple[subprocess.Popen, dict[str, str]]:
 
 
 def one_run(subject, mode: str, args, tmp: Path) -> dict:
-    from nmbc.runtime.session import Session
-
     from bench_runtime import platform_floor
+    from nmbc.runtime.session import Session
 
     floor = platform_floor(2.0)
     proc, streams = start_replay(uuid.uuid4().hex[:8])
