@@ -19,10 +19,10 @@ streams, three times, each with a fresh replay:
 The loop runs at SCHED_FIFO priority where allowed, as ``nmbc run`` does by default; the
 platform floor (bench_runtime's SCHED_FIFO thread that only keeps a 1 kHz grid, 2 s) is
 measured before each run. Printed per run: missed deadlines %, the model step's wall time
-p50/p99 and its CPU time p50/p99 (the thread's own CPU clock: what the step costs, without the time the thread was not
-running), the loop process's CPU seconds, the candidates (fit windows, held-out R², accepted),
-swaps and the fraction of the run with a fit or a validation in flight, and the load average
-(the machine is shared: wall figures move with what else runs).
+p50/p99 and its CPU time p50/p99 (the thread's own CPU clock: what the step costs, without the
+time the thread was not running), the loop process's CPU seconds, the candidates (fit windows,
+held-out R², accepted), swaps and the fraction of the run with a fit or a validation in flight,
+and the load average (the machine is shared: wall figures move with what else runs).
 
 Run ``python benchmarks/bench_online_loop.py [--seconds S] [--window S] [--budget N]
 [--skip-inprocess]``.
@@ -199,7 +199,9 @@ def main() -> int:
         )
     floors = ", ".join(
         f"{labels[m]} {rows[m]['floor']['missed_percent']:.2f} % (steal "
-        f"{rows[m]['floor']['steal_ms']:.0f} ms)" if rows[m]["floor"] else f"{labels[m]} -"
+        f"{rows[m]['floor']['steal_ms']:.0f} ms)"
+        if rows[m]["floor"]
+        else f"{labels[m]} -"
         for m in modes
     )
     print(f"platform floor (a SCHED_FIFO thread keeping a 1 kHz grid, 2 s before each run), "

@@ -32,6 +32,12 @@ def register(app: typer.Typer) -> None:
         workers: int | None = typer.Option(None, "--workers", min=1, help="Processes."),
         seed: int = typer.Option(0, "--seed", help="Seed of everything random."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        online_calibration: bool = typer.Option(
+            False,
+            "--online-calibration",
+            help="Instead: each person walks transparent, is calibrated online from the "
+            "session's streams, the accepted subject is swapped in, then assisted.",
+        ),
     ) -> None:
         """Calibrate virtual subjects, run non-assisted and assisted walking, write the report.
 
@@ -69,6 +75,9 @@ def register(app: typer.Typer) -> None:
             config = replace(config, workers=workers)
         config = replace(config, seed=seed)
 
+        if online_calibration:
+            _online_demo(output, quick, config, json_out)
+            return
         start = time.perf_counter()
         weights = {"calibration": 0.4, "non-assisted": 0.3, "assisted": 0.3}
         done: dict[str, dict[str, float]] = {}
@@ -125,3 +134,47 @@ def register(app: typer.Typer) -> None:
             console.print(line)
         console.print(f"report: [bold]{files.html}[/] ({elapsed:.0f} s)")
         console.print(f"summary: {summary_path}; recordings: {output / 'recordings'}")
+
+
+def _online_demo(output: Path, quick: bool, config, json_out: bool) -> None:
+    """``nmbc demo --online-calibration`` (:mod:`nmbc.virtual.online`)."""
+    import json
+
+    from nmbc import distributed as dd
+    from nmbc.control import load_control_config
+    from nmbc.control.passivity import design_controller
+    from nmbc.virtual.online import OnlineDemoConfig, run_online_subject, text_lines
+
+    oc = OnlineDemoConfig.quick() if quick else OnlineDemoConfig()
+    out = console if not json_out else err_console
+    out.print(
+        f"[bold]nmbc demo --online-calibration[/]: {config.subjects} virtual subject(s), "
+        f"{oc.duration:g} s of walking each (transparent until a calibrated subject is "
+        "accepted, then assisted); everything here is simulated."
+    )
+    start = time.perf_counter()
+    output.mkdir(parents=True, exist_ok=True)
+    design, _ = design_controller(load_control_config())
+    summaries = []
+    try:
+        with dd.dask_client(None, 1, numba_threads=1) as (client, _info):
+            for i in range(1, config.subjects + 1):
+                s = run_online_subject(i, oc, output, config.seed, design, client=client)
+                summaries.append(s)
+                if not json_out:
+                    for line in text_lines([s]):
+                        console.print(line, highlight=False)
+    except NmbcError as exc:
+        err_console.print(f"error: {exc}")
+        raise typer.Exit(getattr(exc, "exit_code", 2)) from exc
+    from dataclasses import asdict
+
+    data = {"config": asdict(oc), "seed": config.seed,
+            "subjects": [s.as_dict() for s in summaries]}  # fmt: skip
+    path = output / "online_summary.json"
+    path.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    if json_out:
+        print_json(json.loads(path.read_text()))
+        return
+    console.print(f"summary: {path}; recordings: {output / 'recordings'} "
+                  f"({time.perf_counter() - start:.0f} s)")  # fmt: skip

@@ -99,6 +99,7 @@ class OnlineSummary:
     strength_error_percent: dict[str, float]
     strength_error_percent_start: dict[str, float]
     r2_after: list[float]
+    r2_true_parameters_after: list[float]
     rmse_after_nm: list[float]
     tracking_rmse_after_nm: float
     recording: str
@@ -147,6 +148,7 @@ def run_online_subject(
     """
     from nmbc.calibration import CalibrationSettings
     from nmbc.calibration.online import OnlineCalibrator, OnlineSettings
+    from nmbc.io.sto import Table, write_table
     from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
     from nmbc.model.subject import save_subject
     from nmbc.runtime import SafetyConfig
@@ -161,8 +163,9 @@ def run_online_subject(
     start_subject = ex.with_mvc(generic, peaks, name)
     dofs = ("ankle_angle_r", "ankle_angle_l")
     settings = OnlineSettings(
-        calibration=CalibrationSettings(dofs=list(dofs), parameters="ceinms",
-                                        random_state=seed + index),  # fmt: skip
+        calibration=CalibrationSettings(
+            dofs=list(dofs), parameters="ceinms", random_state=seed + index
+        ),
         calibration_window=config.calibration_window,
         calibration_budget=config.calibration_budget,
         min_cycles=config.min_cycles,
@@ -201,6 +204,9 @@ def run_online_subject(
         info={"online_calibration": True},
     )  # fmt: skip
     ticks = hooks.ticks
+    # every 1 kHz command tick (the frame's ticks end at the frame's time)
+    t_ticks = (np.arange(ticks.shape[0]) - (ex.TICKS - 1)) * (ex.FRAME_DT / ex.TICKS)
+    write_table(folder / "command.sto", Table(t_ticks, ticks, ("ankle_angle_r", "ankle_angle_l")))
     k0 = hooks.allowed_at if hooks.allowed_at is not None else res.time.size
     before = ticks[: k0 * ex.TICKS]
     swaps = [float(s["sample_time"]) for s in model.swaps]
@@ -227,9 +233,14 @@ def run_online_subject(
         max_abs_command_nm=float(res.max_abs_command),
         strength_error_percent=_strength_errors(person.true_subject, final),
         strength_error_percent_start=_strength_errors(person.true_subject, start_subject),
-        r2_after=[_r2(y[:, j], e[:, j]) for j in range(2)] if m.any() else [math.nan] * 2,
-        rmse_after_nm=[float(np.sqrt(np.mean((y[:, j] - e[:, j]) ** 2))) for j in range(2)]
-        if m.any() else [math.nan] * 2,  # fmt: skip
+        r2_after=[_r2(y[:, j], e[:, j]) if m.any() else math.nan for j in range(2)],
+        r2_true_parameters_after=[
+            _r2(y[:, j], res.torque_oracle[m, j]) if m.any() else math.nan for j in range(2)
+        ],
+        rmse_after_nm=[
+            float(np.sqrt(np.mean((y[:, j] - e[:, j]) ** 2))) if m.any() else math.nan
+            for j in range(2)
+        ],
         tracking_rmse_after_nm=float(np.sqrt(np.mean(err**2))) if m.any() else math.nan,
         recording=str(folder),
         wall_time_s=_time.perf_counter() - start,
@@ -241,6 +252,7 @@ def text_lines(summaries: list[OnlineSummary]) -> list[str]:
     out = []
     for s in summaries:
         r2 = ", ".join(f"{k} {v:.3f}" for k, v in s.first_heldout_r2.items()) or "-"
+
         def mean_abs(d: dict[str, float]) -> float:
             return float(np.mean(np.abs(list(d.values()))))
 
@@ -256,7 +268,9 @@ def text_lines(summaries: list[OnlineSummary]) -> list[str]:
             f"|Δcommand| per 1 ms tick ≤ {s.max_abs_dcommand_per_tick_nm:.3f} N·m (rate limit "
             f"{s.rate_limit_per_tick_nm:g}); max |command| {s.max_abs_command_nm:.1f} N·m "
             f"(limit {s.command_limit_nm:g})",
-            f"  after: estimate R² {', '.join(f'{v:.3f}' for v in s.r2_after)} (r, l), RMSE "
+            f"  after: estimate R² {', '.join(f'{v:.3f}' for v in s.r2_after)} (r, l; with "
+            f"the true parameters {', '.join(f'{v:.3f}' for v in s.r2_true_parameters_after)}), "
+            "RMSE "
             f"{', '.join(f'{v:.1f}' for v in s.rmse_after_nm)} N·m; tracking RMSE "
             f"{s.tracking_rmse_after_nm:.2f} N·m; strength errors vs the person's truth: {err}",
         ]
