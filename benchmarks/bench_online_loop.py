@@ -25,7 +25,8 @@ held-out R², accepted), swaps and the fraction of the run with a fit or a valid
 and the load average (the machine is shared: wall figures move with what else runs).
 
 Run ``python benchmarks/bench_online_loop.py [--seconds S] [--window S] [--budget N]
-[--skip-inprocess]``.
+[--tendon elastic|stiff] [--skip-inprocess]`` (the starting subject: CEINMS-RT's uncalibrated
+walk36 subject, as bench_online_calibration's).
 """
 
 from __future__ import annotations
@@ -153,6 +154,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="loop run time per mode, s")
     ap.add_argument("--window", type=float, default=20.0, help="--calibration-window, s")
     ap.add_argument("--budget", type=int, default=300, help="--calibration-budget")
+    ap.add_argument("--tendon", choices=("elastic", "stiff"), default="elastic")
     ap.add_argument("--skip-inprocess", action="store_true")
     args = ap.parse_args()
     if not LOW.exists():
@@ -171,13 +173,13 @@ def main() -> int:
     labels = {"none": "no calibration", "process": "calibrating (process)",
               "inprocess": "calibrating (in process)"}  # fmt: skip
     print(f"{load()} before; {args.seconds:g} s per mode, walk36 over LSL, window "
-          f"{args.window:g} s, budget {args.budget}")  # fmt: skip
+          f"{args.window:g} s, budget {args.budget}, {args.tendon} tendons")  # fmt: skip
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         from nmbc.model.subject import save_subject
 
         subject = Path(tmp) / "start.toml"
-        save_subject(starting_subject(Path(tmp)), subject)
+        save_subject(starting_subject(Path(tmp), args.tendon), subject)
         for mode in modes:
             real = online_mod.build_online_calibration
             try:
