@@ -98,6 +98,23 @@ def test_rows_cross_in_order_cycles_pause_and_a_full_channel_is_counted(start_su
         cal.push(99.0, tr.emg.values[0], tr.angles.values[0], None)
 
 
+def test_a_child_that_dies_is_reported_and_pushing_goes_on(start_subject) -> None:
+    tr = _trial("walk36@0:1")
+    cal = OnlineCalibratorProcess(start_subject, settings=OnlineSettings(min_cycles=10_000),
+                                  client=object(), **names(tr)).start()  # fmt: skip
+    try:
+        cal._proc.kill()
+        cal._receiver.join(timeout=10.0)
+        st = cal.status()
+        assert st.state == "failed" and "process ended (exit code -9)" in st.reason
+        for i in range(tr.n_frames):  # the loop's side never waits, never raises
+            cal.push(float(tr.time[i]), tr.emg.values[i], tr.angles.values[i], None)
+        assert cal.take_accepted() is None
+    finally:
+        cal.close()
+    assert cal.status().state == "stopped"
+
+
 @pytest.mark.slow
 def test_a_candidate_fitted_in_the_child_is_validated_and_crosses_back(start_subject) -> None:
     """A real (small-budget) calibration in the child's Dask worker; the candidate is scored on

@@ -397,6 +397,11 @@ class OnlineCalibratorProcess:
                 ev = self._replies.pop(msg[1], None)
                 if ev is not None:
                     ev.set()
+        if not self._closed:  # the child ended by itself (killed, crashed): say so, loop on
+            self._proc.join(timeout=2.0)
+            why = f"the online-calibration process ended (exit code {self._proc.exitcode})"
+            log.error("online calibration: %s", why)
+            self._status = replace(self._status, state="failed", reason=why, calibrating=False)
         for ev in list(self._replies.values()):  # the child is gone: nobody will answer
             ev.set()
 
