@@ -133,7 +133,8 @@ class OnlineModel:
             self.calibrator.push(t, exc, ang, self._torque_at(t))
 
     def step(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
-        """Swap in an accepted candidate (at this frame boundary), step, hand the frame on."""
+        """Swap in an accepted candidate (at this frame boundary), step, keep the frame for the
+        calibrator (handed on when its torque sample comes, or here once it is late)."""
         plan = self.calibrator.take_accepted()
         if plan is not None:
             self._plan = plan  # a newer candidate replaces one still waiting
