@@ -93,3 +93,15 @@ def test_quick_and_full_protocol_exclude_each_other(tmp_path):
     assert proc.returncode == 2
     assert "--quick and --full-protocol" in proc.stderr
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_online_calibration_and_full_protocol_exclude_each_other(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "nmbc.cli.app", "demo", "--online-calibration", "--full-protocol",
+         "--output", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "--online-calibration and --full-protocol" in proc.stderr
+    assert not (tmp_path / "online_summary.json").exists()

@@ -63,6 +63,12 @@ def register(app: typer.Typer) -> None:
         if quick and full_protocol:
             err_console.print("error: --quick and --full-protocol exclude each other")
             raise typer.Exit(2)
+        if online_calibration and full_protocol:
+            err_console.print(
+                "error: --online-calibration and --full-protocol exclude each other (the online "
+                "session walks level, not the protocol)"
+            )
+            raise typer.Exit(2)
         if quick:
             config = DemoConfig.quick()
         elif full_protocol:
