@@ -144,6 +144,10 @@ def test_a_candidate_fitted_in_the_child_is_validated_and_crosses_back(start_sub
         handed = cal.take_accepted()
         running = cal.start_subject_
         current = cal.subject_
+        assert not st.may_assist  # accepted, but no operator confirmation, no auto-assist
+        cal.confirm()  # the operator's "c": crosses to the child, back in its status
+        cal.poll()
+        assert cal.status().may_assist
     assert len(history) == 1, [r.summary() for r in history]
     rec = history[0]
     assert rec.accepted is True and st.accepted == 1 and rec.n_evaluations >= 40
@@ -160,4 +164,4 @@ def test_a_candidate_fitted_in_the_child_is_validated_and_crosses_back(start_sub
     for subj, got in ((subject, rec.r2_candidate), (running, rec.r2_current)):
         est = EmgDrivenModel(subj).estimate(lead).torques[DOF][first:]
         assert got[DOF] == pytest.approx(rule_scores(held, {DOF: est})[DOF]["r2"], abs=1e-9)
-    assert st.last_heldout_r2 == rec.r2_candidate and not st.may_assist
+    assert st.last_heldout_r2 == rec.r2_candidate
