@@ -1,7 +1,9 @@
 """Online calibration in the running loop (``nmbc run --calibrate-online``, issue 21).
 
 :class:`nmbc.calibration.online.OnlineCalibrator` does the work (gait cycles, the calibration on
-Dask, validation on held-out cycles) away from the loop. This module is what the loop runs:
+Dask, validation on held-out cycles) away from the loop, in a process of its own
+(:class:`nmbc.calibration.online_process.OnlineCalibratorProcess`), so that neither its
+bookkeeping nor its Dask client takes the loop's GIL. This module is what the loop runs:
 
 - :class:`OnlineModel`, the :class:`~nmbc.runtime.protocols.TorqueModel`: the transparent-mode
   stepper of the calibrator's starting subject. Before each frame it takes an accepted candidate
@@ -11,9 +13,11 @@ Dask, validation on held-out cycles) away from the loop. This module is what the
   about half a second (< 1 % of the peak after 0.5 s on walk36): for ``settle_s`` after a swap
   the safety monitor forgets the previous estimate at every frame (no jump comparison; the
   finiteness check stays), and while assisting a swap waits until every estimate is below half
-  the jump limit (swing), where the rate limit bounds what the command can do. After
-  each frame it hands the frame to the calibrator, paired with the inverse-dynamics torque sample
-  of the same time stamp (a frame waits up to ``pair_timeout`` s for its torque, then goes without).
+  the jump limit (swing), where the rate limit bounds what the command can do. It keeps each
+  frame and hands it to the calibrator, paired with the inverse-dynamics torque sample of the
+  same time stamp, when that sample comes (in the torque input's callback, so that the pairing
+  and the push are not part of the model's step); a frame waits up to ``pair_timeout`` s for its
+  torque, then goes without.
 - :class:`TransparentAssistance`: the assistance stage with its input held at zero until the
   calibrator allows assistance (a candidate accepted, and the operator's ``c`` + Enter, or the
   held-out R² over the threshold with ``--auto-assist``); then the inner stage's rate limit
@@ -97,9 +101,13 @@ class OnlineModel:
 
     def on_torque_samples(self, values: np.ndarray, timestamps: np.ndarray, now: float) -> None:
         """The torque stream's new samples (an :class:`~nmbc.runtime.loop_config.AuxInput`)."""
-        for v, t in zip(values, timestamps, strict=True):
-            self._torques.append((float(t), np.array(v, dtype=float)))
-            self._newest_torque = max(self._newest_torque, float(t))
+        vals = np.array(values, dtype=float)  # a copy: the source may reuse its buffer
+        ts = np.asarray(timestamps, dtype=float)
+        if vals.shape[0] != ts.shape[0]:
+            raise ValueError(f"{vals.shape[0]} torque samples with {ts.shape[0]} time stamps")
+        if ts.size:
+            self._torques.extend(zip(ts.tolist(), vals, strict=True))
+            self._newest_torque = max(self._newest_torque, float(ts.max()))
         self._hand_on()
 
     def _torque_at(self, t: float) -> np.ndarray | None:
@@ -125,7 +133,8 @@ class OnlineModel:
             self.calibrator.push(t, exc, ang, self._torque_at(t))
 
     def step(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
-        """Swap in an accepted candidate (at this frame boundary), step, hand the frame on."""
+        """Swap in an accepted candidate (at this frame boundary), step, keep the frame for the
+        calibrator (handed on when its torque sample comes, or here once it is late)."""
         plan = self.calibrator.take_accepted()
         if plan is not None:
             self._plan = plan  # a newer candidate replaces one still waiting
@@ -140,10 +149,14 @@ class OnlineModel:
         if self.on_swap is not None and self.stepper.time < self._settle_until:
             self.on_swap()  # the estimate is settling after a swap: no jump comparison
         torques = self.stepper.step(excitations, angles, dt)
-        self._last = np.where(np.isfinite(torques), torques, np.inf)
+        self._last = torques  # (NaN fails the swap's "below half the jump limit" test)
         t = self._sample_time if math.isfinite(self._sample_time) else self.stepper.time
-        self._frames.append((t, np.array(excitations, dtype=float), np.array(angles, dtype=float)))
-        self._hand_on()
+        frames = self._frames
+        frames.append((t, np.array(excitations, dtype=float), np.array(angles, dtype=float)))
+        # The frames go on when their torque comes (on_torque_samples, the torque input's
+        # callback: not in the model's step); here only when it is late (a silent stream).
+        if t - frames[0][0] >= self.pair_timeout:
+            self._hand_on()
         # Once allowed, assistance stays allowed; until then ask every tenth frame (status()
         # takes the calibrator's lock and builds a record: too dear for every frame).
         self._frame_count += 1
@@ -188,11 +201,15 @@ def build_online_calibration(
 
     The calibrated DOFs are ``assist`` (default: the model's ankles); the calibration settings are
     those of ``nmbc calibrate`` (``nmbc`` preset) with ``calibration_budget`` evaluations.
-    ``calibrator`` replaces the :class:`~nmbc.calibration.online.OnlineCalibrator` (tests); it is
-    started here either way. Returns ``(model, calibrator, aux_input)``.
+    The calibrator is an :class:`~nmbc.calibration.online_process.OnlineCalibratorProcess`
+    (the :class:`~nmbc.calibration.online.OnlineCalibrator` in a child process: the loop's
+    process only copies rows into a shared-memory ring and takes accepted subjects);
+    ``calibrator`` replaces it (tests); it is started here either way. Returns
+    ``(model, calibrator, aux_input)``.
     """
     from nmbc.calibration.calibrator import CalibrationSettings
-    from nmbc.calibration.online import OnlineCalibrator, OnlineSettings
+    from nmbc.calibration.online import OnlineSettings
+    from nmbc.calibration.online_process import OnlineCalibratorProcess
     from nmbc.errors import ConfigError
     from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
     from nmbc.runtime.loop_config import AuxInput
@@ -210,7 +227,8 @@ def build_online_calibration(
             calibration_budget=calibration_budget,
             auto_assist=auto_assist,
         )
-        calibrator = OnlineCalibrator(
+        # In a process of its own: the bookkeeping and the Dask client off the loop's GIL.
+        calibrator = OnlineCalibratorProcess(
             subject, base.channel_names, tuple(base.coordinate_names),
             tuple(torque_source.channel_names), settings,
         )  # fmt: skip
