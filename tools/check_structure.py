@@ -94,7 +94,6 @@ LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.control.sea", "nmbc.control._kernels"): "control: named records",
     ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
     ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
-    ("nmbc.runtime.compiled", "nmbc.runtime._command"): "runtime18: F_/I_/J_/Q_/R_ offsets",
     ("nmbc.runtime.stages", "nmbc.control._kernels"): "runtime18: AS_FAULT, FAULT_NONE",
     ("nmbc.runtime.safety", "nmbc.runtime._kernels"): "runtime18",
     ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",

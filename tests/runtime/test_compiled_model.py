@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from nmbc.runtime import _command as cmdk
+from nmbc.runtime import command_shared as shm
 from nmbc.runtime import stages
 from nmbc.runtime.safety import SafetyConfig, SafetyMonitor
 from nmbc.virtual.person import generic_subject
@@ -51,52 +52,40 @@ class _Kernel:
         self.parts = parts
         self.n_ch, self.n_c = len(model.channel_names), len(model.coordinate_names)
         self.nd = len(model.dof_names)
-        self.job_cols = cmdk.J_DATA + self.n_ch + self.n_c
-        self.result_cols = cmdk.Q_TORQUE + self.nd
-        self.buf, self.i, self.f, _ = cmdk.new_shared(2, 8, self.job_cols, self.result_cols)
-        self.jobs, self.results = cmdk.model_views(self.buf, 2, 8, self.job_cols, self.result_cols)
-        self.f[cmdk.F_JUMP] = jump
-        self.f[cmdk.F_MODEL_TIME] = parts["time"]
+        self.shared = shm.new_shared(2, self.n_ch + self.n_c, self.nd)
+        self.shared.settings["jump"] = jump
+        self.shared.settings["n_channels"] = self.n_ch
+        self.shared.settings["has_model"] = True
+        self.st = self.shared.state[0]  # a view: reads and writes the shared memory
+        self.st["model_time"] = parts["time"]
         self.dof_idx = np.array([model.dof_names.index(d) for d in commanded], dtype=np.int64)
+        self.model = shm.ModelParts(
+            *parts["geometry"], parts["out_of_range"], parts["floats"], parts["ints"],
+            self.dof_idx,
+        )  # fmt: skip
         self.scratch = (np.zeros(self.n_ch), np.zeros(self.n_c), np.zeros(1))
         self.last = np.zeros(self.nd)
         self.gettime = cmdk.clock_functions()[0]
 
     def queue(self, exc, ang, dt: float, t_sample: float, newest: float) -> None:
-        w = int(self.i[cmdk.I_JOB_WRITE])
-        row = self.jobs[w % cmdk.N_JOBS]
-        row[cmdk.J_T_SAMPLE], row[cmdk.J_DT], row[cmdk.J_NEWEST] = t_sample, dt, newest
-        row[cmdk.J_DATA : cmdk.J_DATA + self.n_ch] = exc
-        row[cmdk.J_DATA + self.n_ch : cmdk.J_DATA + self.n_ch + self.n_c] = ang
-        self.i[cmdk.I_JOB_WRITE] = w + 1
+        w = int(self.st["job_write"])
+        slot = w % self.shared.jobs.shape[0]
+        job = self.shared.jobs[slot]
+        job["t_sample"], job["dt"], job["newest"] = t_sample, dt, newest
+        self.shared.job_data[slot, : self.n_ch] = exc
+        self.shared.job_data[slot, self.n_ch : self.n_ch + self.n_c] = ang
+        self.st["job_write"] = w + 1
 
     def run_job(self) -> bool:
-        p = self.parts
-        return bool(
-            cmdk._model_job(
-                self.i,
-                self.f,
-                self.jobs,
-                self.results,
-                self.n_ch,
-                self.n_c,
-                *self.scratch,
-                *p["geometry"],
-                p["out_of_range"],
-                p["floats"],
-                p["ints"],
-                self.dof_idx,
-                self.last,
-                self.gettime,
-                self.i[cmdk.I_TS : cmdk.I_TS + 2],
-            )
-        )
+        return bool(cmdk._model_job(self.shared, self.model, self.scratch, self.last, self.gettime))
 
-    def result(self, k: int) -> np.ndarray:
-        return self.results[k % cmdk.N_JOBS]
+    def result(self, k: int) -> tuple[np.void, np.ndarray]:
+        """The k-th job's result record and its torques (N·m, every model DOF)."""
+        slot = k % self.shared.results.shape[0]
+        return self.shared.results[slot], self.shared.result_torques[slot]
 
     def estimate(self) -> np.ndarray:
-        return self.f[cmdk.F_EST : cmdk.F_EST + self.dof_idx.shape[0]].copy()
+        return self.st["est"][: self.dof_idx.shape[0]].copy()
 
 
 def test_model_job_equals_the_python_stepper_frame_for_frame(subject) -> None:
@@ -112,23 +101,23 @@ def test_model_job_equals_the_python_stepper_frame_for_frame(subject) -> None:
         want = python.step(exc[j], ang[j], dt)
         k.queue(exc[j], ang[j], dt, t_sample=100.0 + j * 0.01, newest=100.001 + j * 0.01)
         assert k.run_job()
-        res = k.result(j)
-        np.testing.assert_allclose(res[cmdk.Q_TORQUE :], want, rtol=1e-12, atol=1e-12)
-        assert res[cmdk.Q_GATE] == cmdk.GATE_OK
-        assert res[cmdk.Q_T_SAMPLE] == 100.0 + j * 0.01
-        assert res[cmdk.Q_NEWEST] == 100.001 + j * 0.01
-        assert res[cmdk.Q_WALL] > 0.0 and res[cmdk.Q_DONE] > 0.0
+        res, res_torques = k.result(j)
+        np.testing.assert_allclose(res_torques, want, rtol=1e-12, atol=1e-12)
+        assert res["gate"] == cmdk.Gate.OK
+        assert res["t_sample"] == 100.0 + j * 0.01
+        assert res["newest"] == 100.001 + j * 0.01
+        assert res["wall"] > 0.0 and res["done"] > 0.0
         np.testing.assert_allclose(
             k.estimate(), [want[python.dof_names.index(d)] for d in commanded], rtol=1e-12
         )
-        assert k.f[cmdk.F_EST_TIME] == 100.001 + j * 0.01
-        assert k.i[cmdk.I_HAVE_EST] == 1 and k.i[cmdk.I_JOB_DONE] == j + 1
-    assert k.f[cmdk.F_MODEL_TIME] == pytest.approx(python.time, abs=1e-12)
-    assert k.i[cmdk.I_TRIPPED] == 0 and k.i[cmdk.I_MODEL_FAULT] == 0
+        assert k.st["est_time"] == 100.001 + j * 0.01
+        assert k.st["have_est"] == 1 and k.st["job_done"] == j + 1
+    assert k.st["model_time"] == pytest.approx(python.time, abs=1e-12)
+    assert k.st["tripped"] == 0 and k.st["model_fault"] == 0
     # the torques are a model's, not zeros
-    assert np.max(np.abs(k.results[:, cmdk.Q_TORQUE :])) > 5.0
+    assert np.max(np.abs(k.shared.result_torques)) > 5.0
     # Handing the time back makes the Python stepper continue where the kernel stopped.
-    k.parts["write_back"](float(k.f[cmdk.F_MODEL_TIME]))
+    k.parts["write_back"](float(k.st["model_time"]))
     assert compiled.time == pytest.approx(python.time, abs=1e-12)
     np.testing.assert_allclose(
         compiled.step(exc[0], ang[0], 0.01), python.step(exc[0], ang[0], 0.01), rtol=1e-12
@@ -146,13 +135,13 @@ def test_a_non_finite_estimate_is_not_used_and_zeroes_the_command(subject) -> No
     bad[0] = math.nan  # an invalid pose: the muscles crossing it give NaN forces
     k.queue(exc[1], bad, 0.01, 1.01, 1.01)
     assert k.run_job()
-    res = k.result(1)
-    assert res[cmdk.Q_GATE] == cmdk.GATE_NONFINITE
-    assert not np.all(np.isfinite(res[cmdk.Q_TORQUE :]))
+    res, res_torques = k.result(1)
+    assert res["gate"] == cmdk.Gate.NONFINITE
+    assert not np.all(np.isfinite(res_torques))
     np.testing.assert_array_equal(k.estimate(), good)  # the last fit estimate stays
-    assert k.f[cmdk.F_EST_TIME] == 1.0
-    assert k.i[cmdk.I_TRIPPED] == 1 and k.i[cmdk.I_MODEL_FAULT] == cmdk.GATE_NONFINITE
-    assert k.i[cmdk.I_HAS_LAST] == 0  # as the monitor forgets its last estimate
+    assert k.st["est_time"] == 1.0
+    assert k.st["tripped"] == 1 and k.st["model_fault"] == cmdk.Gate.NONFINITE
+    assert k.st["has_last"] == 0  # as the monitor forgets its last estimate
 
 
 def test_a_jump_between_estimates_is_refused(subject) -> None:
@@ -160,12 +149,12 @@ def test_a_jump_between_estimates_is_refused(subject) -> None:
     k = _Kernel(model, ("ankle_angle_r",), jump=1e-6)  # any change is a jump
     exc, ang = _frames(model, 3)
     k.queue(exc[0], ang[0], 0.01, 1.0, 1.0)
-    assert k.run_job() and k.result(0)[cmdk.Q_GATE] == cmdk.GATE_OK  # nothing to compare to
+    assert k.run_job() and k.result(0)[0]["gate"] == cmdk.Gate.OK  # nothing to compare to
     first = k.estimate()
     k.queue(exc[1] * 2.0, ang[1], 0.01, 1.01, 1.01)
-    assert k.run_job() and k.result(1)[cmdk.Q_GATE] == cmdk.GATE_JUMP
+    assert k.run_job() and k.result(1)[0]["gate"] == cmdk.Gate.JUMP
     np.testing.assert_array_equal(k.estimate(), first)
-    assert k.i[cmdk.I_TRIPPED] == 1 and k.i[cmdk.I_MODEL_FAULT] == cmdk.GATE_JUMP
+    assert k.st["tripped"] == 1 and k.st["model_fault"] == cmdk.Gate.JUMP
 
 
 def test_estimate_gate_decides_as_the_safety_monitor() -> None:
@@ -191,10 +180,10 @@ def test_estimate_gate_decides_as_the_safety_monitor() -> None:
                 t[RNG.integers(3)] += RNG.choice([-1.0, 1.0]) * (jump + RNG.uniform(0.0, 1e-9))
             gate, has_last = cmdk.estimate_gate(t, last, has_last, jump)
             ok = monitor.check_estimate(names, t, 0.01 * j, 0.01 * j)
-            assert (gate == cmdk.GATE_OK) == ok, (trial, j, t, gate)
-            n_refused += gate != cmdk.GATE_OK
+            assert (gate == cmdk.Gate.OK) == ok, (trial, j, t, gate)
+            n_refused += gate != cmdk.Gate.OK
             if RNG.uniform() < 0.05 and monitor.reset(0.01 * j)[0]:
-                has_last = False  # what the kernel does on I_RESET
+                has_last = False  # what the kernel does on a reset
         assert n_refused > 0
 
 

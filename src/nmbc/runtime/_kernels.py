@@ -11,6 +11,7 @@ faults, which is rare. Its slow twin is ``tests/reference/runtime_reference.py``
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -276,6 +277,43 @@ def _actuator_tick(c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p
             p_pending[k], command[k], v, p_out[k],
         )  # fmt: skip
         p_theta[k] = pos[k]
+
+
+class Actuator(NamedTuple):
+    """The simulated actuator's state the compiled command path steps (the arguments of
+    :func:`_actuator_tick` but the command and the angles; ``SimulatedActuator.
+    compiled_parts``)."""
+
+    c_p: np.ndarray
+    c_s: np.ndarray
+    p_pp: np.ndarray
+    p_ad: np.ndarray
+    p_bd: np.ndarray
+    p_cbar: np.ndarray
+    p_dbar: np.ndarray
+    p_x: np.ndarray
+    p_pending: np.ndarray
+    p_out: np.ndarray
+    p_theta: np.ndarray
+    fs: float
+    q0: np.ndarray
+    rel: np.ndarray
+    target: np.ndarray
+    pos: np.ndarray
+    inc: np.ndarray
+    intervals: np.ndarray
+    ai: np.ndarray
+    out: np.ndarray  # the measured spring torques, N·m
+
+
+@jit(inline="always")
+def _actuator_step(a, command, angles):
+    """:func:`_actuator_tick` on an :class:`Actuator`."""
+    _actuator_tick(
+        a.c_p, a.c_s, a.p_pp, a.p_ad, a.p_bd, a.p_cbar, a.p_dbar, a.p_x, a.p_pending, a.p_out,
+        a.p_theta, a.fs, a.q0, a.rel, a.target, a.pos, a.inc, a.intervals, a.ai, command,
+        angles, a.out,
+    )  # fmt: skip
 
 
 def _crc_tables() -> np.ndarray:

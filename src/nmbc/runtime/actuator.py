@@ -28,7 +28,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from os import PathLike
-from typing import Any
 
 import numpy as np
 
@@ -135,18 +134,11 @@ class SimulatedActuator:
         """Per side, where the simulated ankle is, relative to the first frame, rad (a copy)."""
         return self._pos.copy()
 
-    def compiled_parts(self) -> dict[str, Any]:
+    def compiled_parts(self) -> rk.Actuator:
         """The live state arrays for the compiled command path (it steps this memory: no
         write-back needed)."""
-        keys = (
-            "c_p", "c_s", "p_pp", "p_ad", "p_bd", "p_cbar", "p_dbar", "p_x", "p_pending",
-            "p_out", "p_theta", "q0", "rel", "target", "pos", "inc", "intervals", "ai",
-        )  # fmt: skip
-        parts: dict[str, Any] = dict(zip(keys, self._arrays(), strict=True))
-        parts["fs"] = self.sample_rate
-        parts["act_out"] = self._out
-        parts["write_back"] = None
-        return parts
+        a = self._arrays()
+        return rk.Actuator(*a[:11], self.sample_rate, *a[11:], self._out)
 
 
 def build_actuator(
