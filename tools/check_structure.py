@@ -89,14 +89,8 @@ LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper: model/_layout.py",
     ("nmbc.muscle.activation", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.muscle.mtu", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.control.assistance", "nmbc.control._kernels"): "control: named records",
-    ("nmbc.control.controller", "nmbc.control._kernels"): "control: named records",
-    ("nmbc.control.sea", "nmbc.control._kernels"): "control: named records",
     ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
-    ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
-    ("nmbc.runtime.stages", "nmbc.control._kernels"): "runtime18: AS_FAULT, FAULT_NONE",
     ("nmbc.runtime.safety", "nmbc.runtime._kernels"): "runtime18",
-    ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",
 }
 
 

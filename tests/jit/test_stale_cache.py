@@ -33,10 +33,9 @@ PROBE = r"""
 import json, numpy as np
 from nmbc.runtime import _command as cmdk
 from nmbc.control import _kernels as ck
-a_p = np.zeros((1, ck.A_N_PARAMS))
-a_p[0, ck.A_RATIO], a_p[0, ck.A_LIMIT], a_p[0, ck.A_RATE] = 0.5, 40.0, 1e6
-a_p[0, ck.A_MAX_AGE], a_p[0, ck.A_DT] = 1.0, 1e-3
-a_s = np.zeros((1, ck.AS_N_STATE))
+a_p = np.zeros(1, dtype=ck.ASSISTANCE)
+a_p["ratio"], a_p["limit"], a_p["rate"], a_p["max_age"], a_p["dt"] = 0.5, 40.0, 1e6, 1.0, 1e-3
+a_s = np.zeros(1, dtype=ck.ASSISTANCE_STATE)
 cmd = np.zeros(1)
 est = np.array([10.0])
 cmdk.command_tick(1.002, est, 1.0, True, False, False, a_p, a_s, 40.0, 1e6, np.zeros(1), cmd)

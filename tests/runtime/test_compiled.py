@@ -71,7 +71,7 @@ def test_command_tick_equals_the_python_path():
         if k == reset_at:
             py.reset()
             assist_tripped = False
-            a_s[:] = 0.0
+            a_s[:] = np.zeros_like(a_s)
         # the Python path (RealtimeLoop.tick_command)
         trip = bool(tripped[k]) or latched_py
         if trip and not assist_tripped:

@@ -1,8 +1,11 @@
 """Numba kernels of the control stage: assistance, torque controller, SEA plant, 1 kHz simulation.
 
-Kernels take only arrays and scalars. Parameters and states are flat float64 arrays whose layout
-is given by the index constants below; the typed wrappers in :mod:`nmbc.control.assistance`,
-:mod:`nmbc.control.controller` and :mod:`nmbc.control.sea` build and name them. The per-tick
+Parameters and states are numpy record arrays (the structured dtypes below), read and written
+by field name in the kernels (``params.ratio``, ``state.fault``); the typed wrappers in
+:mod:`nmbc.control.assistance`, :mod:`nmbc.control.controller` and :mod:`nmbc.control.sea`
+fill them. A kernel that works on one side takes its records (``params[i]``, a view of row
+``i``); the entry points Python calls take ``(1,)`` or ``(n,)`` arrays, so the record is
+always a view of the caller's memory and each kernel keeps one compiled signature. The per-tick
 kernels (:func:`_assistance_step`, :func:`_controller_step`, :func:`_plant_tick`) are called
 both one tick at a time by the runtime and inside the compiled batch loops, so the simulated and
 the real loop run the same code. Slow obvious twins live in ``tests/reference/control.py``.
@@ -11,66 +14,100 @@ the real loop run the same code. Slow obvious twins live in ``tests/reference/co
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 
 import numpy as np
 
 from nmbc._numba import jit
 
-# ---- assistance: parameters ------------------------------------------------------------------
-A_RATIO = 0  # support ratio 0..1
-A_LIMIT = 1  # N·m
-A_RATE = 2  # N·m/s
-A_MAX_AGE = 3  # s
-A_DT = 4  # s, tick of the assistance stage
-A_N_PARAMS = 5
-# ---- assistance: state -----------------------------------------------------------------------
-AS_CMD = 0  # last command, N·m
-AS_FAULT = 1  # 0 = none, else a FAULT_* code (latched)
-AS_INIT = 2  # 0 until the first valid sample
-AS_N_STATE = 3
+_F, _I = np.float64, np.int64
 
-FAULT_NONE = 0
-FAULT_NONFINITE_INPUT = 1
-FAULT_STALE_INPUT = 2
-FAULT_EXTERNAL = 3
-FAULT_NONFINITE_MEASUREMENT = 4
-FAULT_NONFINITE_COMMAND = 5
+#: Assistance parameters of one side.
+ASSISTANCE = np.dtype(
+    [
+        ("ratio", _F),  # support ratio 0..1
+        ("limit", _F),  # N·m
+        ("rate", _F),  # N·m/s
+        ("max_age", _F),  # s
+        ("dt", _F),  # s, tick of the assistance stage
+    ],
+    align=True,
+)
+#: Assistance state of one side.
+ASSISTANCE_STATE = np.dtype(
+    [
+        ("cmd", _F),  # last command, N·m
+        ("fault", _I),  # an AssistanceFault (latched)
+        ("init", _F),  # 0 until the first valid sample
+    ],
+    align=True,
+)
 
-# ---- controller: parameters ------------------------------------------------------------------
-C_KFF = 0  # 1 + Kp, gain of the reference (feedforward + proportional)
-C_KP = 1
-C_KD = 2  # s
-C_FS = 3  # Hz, for the backward-difference derivative
-C_DA = 4  # pole of the derivative low-pass (0 = none)
-C_F = 5  # 5..9: Q·Pn⁻¹ biquad b0 b1 b2 a1 a2 (direct form II transposed)
-C_Q = 10  # 10..14: Q biquad b0 b1 b2 a1 a2
-C_ALPHA = 15
-C_TAU_LIMIT = 16  # N·m, clip of the motor torque command
-C_DOB_DELAY = 17  # ticks on the Q path (≥ 1)
-C_N_PARAMS = 18
-# ---- controller: state -----------------------------------------------------------------------
-CS_INIT = 0
-CS_FAULT = 1
-CS_Y_PREV = 2
-CS_DERIV = 3
-CS_F = 4  # 4, 5
-CS_Q = 6  # 6, 7
-CS_DHAT = 8  # last disturbance estimate, N·m
-CS_U = 9  # last inner-loop reference, N·m
-CS_HIST = 10  # 10..17: u[n-1], u[n-2], ... (anti-windup corrected)
-MAX_DOB_DELAY = 8
-CS_N_STATE = CS_HIST + MAX_DOB_DELAY
 
-# ---- plant: parameters -----------------------------------------------------------------------
-P_K = 0  # N·m/rad
-P_COULOMB = 1  # N·m
-P_COULOMB_W = 2  # rad/s
-P_PEAK = 3  # N·m
-P_W_MAX = 4  # rad/s
-P_BAND = 5  # rad/s
-P_QUANT = 6  # rad, deflection encoder step (0 = none)
-P_FS = 7  # Hz
-P_N_PARAMS = 8
+class AssistanceFault(IntEnum):
+    """Why the assistance latched its command to zero (the kernels' fault codes; the torque
+    controller uses ``NONFINITE_MEASUREMENT`` and ``NONFINITE_COMMAND``).
+
+    Not to be confused with :class:`nmbc.runtime.Fault`, the runtime's record of a fault.
+    """
+
+    NONE = 0
+    NONFINITE_INPUT = 1
+    STALE_INPUT = 2
+    EXTERNAL = 3
+    NONFINITE_MEASUREMENT = 4
+    NONFINITE_COMMAND = 5
+
+
+#: The longest DOB delay on the Q path, ticks (the length of the state's history).
+_MAX_DOB_DELAY = 8
+
+#: Torque controller parameters.
+CONTROLLER = np.dtype(
+    [
+        ("kff", _F),  # 1 + Kp, gain of the reference (feedforward + proportional)
+        ("kp", _F),
+        ("kd", _F),  # s
+        ("fs", _F),  # Hz, for the backward-difference derivative
+        ("da", _F),  # pole of the derivative low-pass (0 = none)
+        ("f", _F, (5,)),  # Q·Pn⁻¹ biquad b0 b1 b2 a1 a2 (direct form II transposed)
+        ("q", _F, (5,)),  # Q biquad b0 b1 b2 a1 a2
+        ("alpha", _F),
+        ("tau_limit", _F),  # N·m, clip of the motor torque command
+        ("dob_delay", _I),  # ticks on the Q path (1 .. the history's length)
+    ],
+    align=True,
+)
+#: Torque controller state.
+CONTROLLER_STATE = np.dtype(
+    [
+        ("init", _F),
+        ("fault", _I),  # an AssistanceFault code, latched
+        ("y_prev", _F),
+        ("deriv", _F),
+        ("f", _F, (2,)),  # the biquads' two delay registers
+        ("q", _F, (2,)),
+        ("dhat", _F),  # last disturbance estimate, N·m
+        ("u", _F),  # last inner-loop reference, N·m
+        ("hist", _F, (_MAX_DOB_DELAY,)),  # u[n-1], u[n-2], ... (anti-windup corrected)
+    ],
+    align=True,
+)
+
+#: SEA plant parameters.
+PLANT = np.dtype(
+    [
+        ("k", _F),  # N·m/rad
+        ("coulomb", _F),  # N·m
+        ("coulomb_w", _F),  # rad/s
+        ("peak", _F),  # N·m
+        ("w_max", _F),  # rad/s
+        ("band", _F),  # rad/s
+        ("quant", _F),  # rad, deflection encoder step (0 = none)
+        ("fs", _F),  # Hz
+    ],
+    align=True,
+)
 
 
 # ---- assistance ------------------------------------------------------------------------------
@@ -83,40 +120,64 @@ def _assistance_step(params, state, torque, age):
     0 from then on, until the state is reset. Otherwise the command is ratio × torque, limited
     to ±limit and slewed at most rate × dt per tick from the previous command.
     """
-    if state[AS_FAULT] != FAULT_NONE:
-        state[AS_CMD] = 0.0
+    if state.fault != AssistanceFault.NONE:
+        state.cmd = 0.0
         return 0.0
     if not (math.isfinite(torque) and math.isfinite(age)) or age < 0.0:
-        state[AS_FAULT] = FAULT_NONFINITE_INPUT
-        state[AS_CMD] = 0.0
+        state.fault = AssistanceFault.NONFINITE_INPUT
+        state.cmd = 0.0
         return 0.0
-    if age > params[A_MAX_AGE]:
-        state[AS_FAULT] = FAULT_STALE_INPUT
-        state[AS_CMD] = 0.0
+    if age > params.max_age:
+        state.fault = AssistanceFault.STALE_INPUT
+        state.cmd = 0.0
         return 0.0
-    lim = params[A_LIMIT]
-    target = params[A_RATIO] * torque
+    lim = params.limit
+    target = params.ratio * torque
     if target > lim:
         target = lim
     elif target < -lim:
         target = -lim
-    step = params[A_RATE] * params[A_DT]
-    prev = state[AS_CMD]
+    step = params.rate * params.dt
+    prev = state.cmd
     if target > prev + step:
         target = prev + step
     elif target < prev - step:
         target = prev - step
     # the slewed value lies between two values within ±lim, so it is within ±lim too
-    state[AS_CMD] = target
-    state[AS_INIT] = 1.0
+    state.cmd = target
+    state.init = 1.0
     return target
 
 
 @jit
+def _assistance_one(params, state, torque, age):
+    """:func:`_assistance_step` on row 0 of ``(1,)`` record arrays (the call from Python)."""
+    return _assistance_step(params[0], state[0], torque, age)
+
+
+@jit
 def _assistance_run(params, state, torques, ages, out):
-    """:func:`_assistance_step` over arrays (``out[i]`` for ``torques[i]``, ``ages[i]``)."""
+    """:func:`_assistance_step` over arrays (``out[i]`` for ``torques[i]``, ``ages[i]``) on row
+    0 of ``(1,)`` record arrays."""
+    p, s = params[0], state[0]
     for i in range(torques.shape[0]):
-        out[i] = _assistance_step(params, state, torques[i], ages[i])
+        out[i] = _assistance_step(p, s, torques[i], ages[i])
+
+
+@jit
+def _assistance_trip(state):
+    """Latch an external fault (unless one is latched) and zero the command."""
+    if state.fault == AssistanceFault.NONE:
+        state.fault = AssistanceFault.EXTERNAL
+    state.cmd = 0.0
+
+
+@jit
+def _assistance_reset(state):
+    """Clear the latched fault and the command (the state at construction)."""
+    state.cmd = 0.0
+    state.fault = AssistanceFault.NONE
+    state.init = 0.0
 
 
 @jit
@@ -127,29 +188,30 @@ def _assistance_sides(params, states, torques, age, out):
     n_faulted = 0
     for i in range(torques.shape[0]):
         out[i] = _assistance_step(params[i], states[i], torques[i], age)
-        if states[i, AS_FAULT] != FAULT_NONE:
+        if states[i].fault != AssistanceFault.NONE:
             n_faulted += 1
     return n_faulted
 
 
 # ---- controller ------------------------------------------------------------------------------
 @jit
-def _biquad(params, p0, state, s0, x):
-    # direct form II transposed: y = b0 x + z1; z1 = b1 x - a1 y + z2; z2 = b2 x - a2 y
-    y = params[p0] * x + state[s0]
-    state[s0] = params[p0 + 1] * x - params[p0 + 3] * y + state[s0 + 1]
-    state[s0 + 1] = params[p0 + 2] * x - params[p0 + 4] * y
+def _biquad(c, z, x):
+    """Direct form II transposed: ``c`` = b0 b1 b2 a1 a2, ``z`` the two delay registers."""
+    # y = b0 x + z1; z1 = b1 x - a1 y + z2; z2 = b2 x - a2 y
+    y = c[0] * x + z[0]
+    z[0] = c[1] * x - c[3] * y + z[1]
+    z[1] = c[2] * x - c[4] * y
     return y
 
 
 @jit
-def _biquad_rest(params, p0, state, s0, x):
+def _biquad_rest(c, z, x):
     # the state a biquad holds after a constant input x for ever (DC gain × x at its output)
-    num = params[p0] + params[p0 + 1] + params[p0 + 2]
-    den = 1.0 + params[p0 + 3] + params[p0 + 4]
+    num = c[0] + c[1] + c[2]
+    den = 1.0 + c[3] + c[4]
     y = x * num / den
-    state[s0] = y - params[p0] * x
-    state[s0 + 1] = params[p0 + 2] * x - params[p0 + 4] * y
+    z[0] = y - c[0] * x
+    z[1] = c[2] * x - c[4] * y
 
 
 @jit
@@ -162,71 +224,79 @@ def _controller_step(params, state, reference, measured):
     saturated actuator does not wind the observer up. A non-finite reference or measurement, or
     a non-finite result, latches a fault and the command is 0 until the state is reset.
     """
-    if state[CS_FAULT] != 0.0:
+    if state.fault != 0:
         return 0.0
     if not (math.isfinite(reference) and math.isfinite(measured)):
-        state[CS_FAULT] = FAULT_NONFINITE_MEASUREMENT
+        state.fault = AssistanceFault.NONFINITE_MEASUREMENT
         return 0.0
-    nd = int(params[C_DOB_DELAY])
-    if state[CS_INIT] == 0.0:
+    nd = params.dob_delay
+    hist = state.hist
+    if state.init == 0.0:
         # start at rest: the inner reference equals the measured torque, so d̂ starts at 0
-        # (np.int64 offsets: literal ones would compile one copy of the biquad per offset)
-        _biquad_rest(params, np.int64(C_F), state, np.int64(CS_F), measured)
-        _biquad_rest(params, np.int64(C_Q), state, np.int64(CS_Q), measured)
+        _biquad_rest(params.f, state.f, measured)
+        _biquad_rest(params.q, state.q, measured)
         for i in range(nd):
-            state[CS_HIST + i] = measured
-        state[CS_Y_PREV] = measured
-        state[CS_DERIV] = 0.0
-        state[CS_INIT] = 1.0
-    raw = (measured - state[CS_Y_PREV]) * params[C_FS]
-    a = params[C_DA]
-    deriv = a * state[CS_DERIV] + (1.0 - a) * raw
-    f = _biquad(params, np.int64(C_F), state, np.int64(CS_F), measured)
-    q = _biquad(params, np.int64(C_Q), state, np.int64(CS_Q), state[CS_HIST + nd - 1])
+            hist[i] = measured
+        state.y_prev = measured
+        state.deriv = 0.0
+        state.init = 1.0
+    raw = (measured - state.y_prev) * params.fs
+    a = params.da
+    deriv = a * state.deriv + (1.0 - a) * raw
+    f = _biquad(params.f, state.f, measured)
+    q = _biquad(params.q, state.q, hist[nd - 1])
     dhat = f - q
-    u = reference - params[C_ALPHA] * dhat
-    kff = params[C_KFF]
-    fb = params[C_KP] * measured + params[C_KD] * deriv
+    u = reference - params.alpha * dhat
+    kff = params.kff
+    fb = params.kp * measured + params.kd * deriv
     tau = kff * u - fb
-    lim = params[C_TAU_LIMIT]
+    lim = params.tau_limit
     if tau > lim:
         tau = lim
     elif tau < -lim:
         tau = -lim
     if not math.isfinite(tau):
-        state[CS_FAULT] = FAULT_NONFINITE_COMMAND
+        state.fault = AssistanceFault.NONFINITE_COMMAND
         return 0.0
     for i in range(nd - 1, 0, -1):
-        state[CS_HIST + i] = state[CS_HIST + i - 1]
-    state[CS_HIST] = (tau + fb) / kff
-    state[CS_Y_PREV] = measured
-    state[CS_DERIV] = deriv
-    state[CS_DHAT] = dhat
-    state[CS_U] = u
+        hist[i] = hist[i - 1]
+    hist[0] = (tau + fb) / kff
+    state.y_prev = measured
+    state.deriv = deriv
+    state.dhat = dhat
+    state.u = u
     return tau
 
 
 @jit
+def _controller_one(params, state, reference, measured):
+    """:func:`_controller_step` on row 0 of ``(1,)`` record arrays (the call from Python)."""
+    return _controller_step(params[0], state[0], reference, measured)
+
+
+@jit
 def _controller_run(params, state, references, measured, out):
-    """:func:`_controller_step` over arrays (open loop: the measurements are given)."""
+    """:func:`_controller_step` over arrays (open loop: the measurements are given), on row 0
+    of ``(1,)`` record arrays."""
+    p, s = params[0], state[0]
     for i in range(references.shape[0]):
-        out[i] = _controller_step(params, state, references[i], measured[i])
+        out[i] = _controller_step(p, s, references[i], measured[i])
 
 
 # ---- plant -----------------------------------------------------------------------------------
 @jit
 def _measure(pp, x):
     """Spring torque as the device measures it: k × (deflection on the encoder grid)."""
-    q = pp[P_QUANT]
+    q = pp.quant
     if q > 0.0:
-        return pp[P_K] * q * math.floor(x[0] / q + 0.5)
-    return pp[P_K] * x[0]
+        return pp.k * q * math.floor(x[0] / q + 0.5)
+    return pp.k * x[0]
 
 
 @jit
 def _available_torque(pp, command, speed):
     """Motor torque the drive delivers for ``command`` at motor speed ``speed`` (output side)."""
-    peak = pp[P_PEAK]
+    peak = pp.peak
     tau = command
     if tau > peak:
         tau = peak
@@ -234,7 +304,7 @@ def _available_torque(pp, command, speed):
         tau = -peak
     if tau * speed > 0.0:
         # driving in the direction of motion: voltage limit near the maximum speed
-        frac = (pp[P_W_MAX] - abs(speed)) / pp[P_BAND]
+        frac = (pp.w_max - abs(speed)) / pp.band
         if frac < 0.0:
             frac = 0.0
         elif frac > 1.0:
@@ -257,7 +327,7 @@ def _plant_tick(pp, ad, bd, cbar, dbar, x, command, joint_speed, out3):
     """
     speed = x[1]
     tau = _available_torque(pp, command, speed)
-    friction = pp[P_COULOMB] * math.tanh(speed / pp[P_COULOMB_W])
+    friction = pp.coulomb * math.tanh(speed / pp.coulomb_w)
     u0 = tau - friction
     u1 = joint_speed
     out3[0] = tau
@@ -267,6 +337,18 @@ def _plant_tick(pp, ad, bd, cbar, dbar, x, command, joint_speed, out3):
     x1 = ad[1, 0] * x[0] + ad[1, 1] * x[1] + bd[1, 0] * u0 + bd[1, 1] * u1
     x[0] = x0
     x[1] = x1
+
+
+@jit
+def _plant_measure(pp, x):
+    """:func:`_measure` on row 0 of a ``(1,)`` record array (the call from Python)."""
+    return _measure(pp[0], x)
+
+
+@jit
+def _plant_advance(pp, ad, bd, cbar, dbar, x, command, joint_speed, out3):
+    """:func:`_plant_tick` on row 0 of a ``(1,)`` record array (the call from Python)."""
+    _plant_tick(pp[0], ad, bd, cbar, dbar, x, command, joint_speed, out3)
 
 
 # ---- closed loop -----------------------------------------------------------------------------
@@ -298,8 +380,18 @@ def _closed_loop_tick(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joi
 
 
 @jit
-def _simulate(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_angle, out):
-    """Run controller and plant together for ``reference.shape[0]`` ticks.
+def _closed_loop_one(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_speed, out3):
+    """:func:`_closed_loop_tick` on row 0 of ``(1,)`` record arrays (the call from Python)."""
+    return _closed_loop_tick(
+        cp[0], cs[0], pp[0], ad, bd, cbar, dbar, x, pending, reference, joint_speed, out3
+    )
+
+
+@jit
+def _simulate(c_params, c_state, p_params, ad, bd, cbar, dbar, x, pending, reference,
+              joint_angle, out):  # fmt: skip
+    """Run controller and plant together for ``reference.shape[0]`` ticks (on row 0 of the
+    ``(1,)`` record arrays ``c_params``, ``c_state``, ``p_params``).
 
     ``joint_angle`` has one more sample than ``reference`` (rad at each tick, the joint moving
     linearly in between). ``pending`` holds the commands not yet applied (length = delay).
@@ -307,10 +399,11 @@ def _simulate(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_angle
     4 motor speed, 5 tick-average spring torque, 6 tick-average port torque, 7 d̂.
     """
     n = reference.shape[0]
-    fs = pp[P_FS]
+    cp, cs, pp = c_params[0], c_state[0], p_params[0]
+    fs = pp.fs
     tmp = np.empty(3)
     for i in range(n):
-        out[0, i] = pp[P_K] * x[0]
+        out[0, i] = pp.k * x[0]
         y = _measure(pp, x)
         out[1, i] = y
         u = _controller_step(cp, cs, reference[i], y)
@@ -322,4 +415,4 @@ def _simulate(cp, cs, pp, ad, bd, cbar, dbar, x, pending, reference, joint_angle
         out[3, i] = tmp[0]
         out[5, i] = tmp[1]
         out[6, i] = tmp[2]
-        out[7, i] = cs[CS_DHAT]
+        out[7, i] = cs.dhat

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
 from nmbc.control import _kernels as kern
+from nmbc.control._kernels import AssistanceFault
 from nmbc.control.config import ACTUATOR_PEAK_TORQUE, ControlConfig
 from nmbc.errors import ConfigError, SafetyTrip
 
@@ -38,20 +38,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-class AssistanceFault(IntEnum):
-    """Why the assistance latched its command to zero (the kernel's fault codes).
-
-    Not to be confused with :class:`nmbc.runtime.Fault`, the runtime's record of a fault.
-    """
-
-    NONE = kern.FAULT_NONE
-    NONFINITE_INPUT = kern.FAULT_NONFINITE_INPUT
-    STALE_INPUT = kern.FAULT_STALE_INPUT
-    EXTERNAL = kern.FAULT_EXTERNAL
-    NONFINITE_MEASUREMENT = kern.FAULT_NONFINITE_MEASUREMENT
-    NONFINITE_COMMAND = kern.FAULT_NONFINITE_COMMAND
 
 
 @dataclass(frozen=True)
@@ -126,13 +112,13 @@ class AssistanceParams:
         )
 
     def packed(self) -> np.ndarray:
-        """The kernel's parameter array (layout ``A_*`` in ``_kernels``)."""
-        p = np.zeros(kern.A_N_PARAMS)
-        p[kern.A_RATIO] = self.support_ratio
-        p[kern.A_LIMIT] = self.limit
-        p[kern.A_RATE] = self.rate_limit
-        p[kern.A_MAX_AGE] = self.max_input_age
-        p[kern.A_DT] = self.dt
+        """The kernel's parameters, a ``(1,)`` record array of ``_kernels.ASSISTANCE``."""
+        p = np.zeros(1, dtype=kern.ASSISTANCE)
+        p["ratio"] = self.support_ratio
+        p["limit"] = self.limit
+        p["rate"] = self.rate_limit
+        p["max_age"] = self.max_input_age
+        p["dt"] = self.dt
         return p
 
 
@@ -169,14 +155,14 @@ class Assistance:
         self.params = params
         self.coordinate = coordinate
         self._p = params.packed()
-        self._s = np.zeros(kern.AS_N_STATE)
+        self._s = np.zeros(1, dtype=kern.ASSISTANCE_STATE)
 
     # -- one tick ------------------------------------------------------------------------------
     def step(self, torque: float, age: float = 0.0) -> float:
         """Command (N·m) for an estimated biological torque (N·m, OpenSim sign) ``age`` s old."""
-        before = self._s[kern.AS_FAULT]
-        cmd = kern._assistance_step(self._p, self._s, float(torque), float(age))
-        if before == 0 and self._s[kern.AS_FAULT] != 0:
+        before = self._s["fault"][0]
+        cmd = kern._assistance_one(self._p, self._s, float(torque), float(age))
+        if before == 0 and self._s["fault"][0] != 0:
             log.warning(
                 "%s: assistance fault %s, command latched to 0", self.coordinate, self.fault.name
             )
@@ -195,20 +181,20 @@ class Assistance:
     # -- faults and state ----------------------------------------------------------------------
     def trip(self, reason: str = "") -> None:
         """Latch an external fault (e.g. the runtime's safety): the command is 0 from now."""
-        if self._s[kern.AS_FAULT] == 0:
+        if self._s["fault"][0] == AssistanceFault.NONE:
             log.warning("%s: assistance tripped %s", self.coordinate, reason)
-            self._s[kern.AS_FAULT] = kern.FAULT_EXTERNAL
-        self._s[kern.AS_CMD] = 0.0
+            self._s["fault"] = AssistanceFault.EXTERNAL
+        self._s["cmd"] = 0.0
 
     def reset(self) -> None:
         """Clear a latched fault; the command restarts from 0 through the rate limit."""
-        self._s[:] = 0.0
+        self._s[:] = np.zeros(1, dtype=self._s.dtype)
 
     def set_support_ratio(self, ratio: float) -> None:
         """Change the support ratio (0..1); the command follows through the rate limit."""
         p = AssistanceParams(**{**self.params.__dict__, "support_ratio": float(ratio)})
         self.params = p
-        self._p[kern.A_RATIO] = p.support_ratio
+        self._p["ratio"] = p.support_ratio
 
     def require_ok(self) -> None:
         """Raise :class:`SafetyTrip` if a fault is latched."""
@@ -218,12 +204,12 @@ class Assistance:
     @property
     def fault(self) -> AssistanceFault:
         """The latched fault (``AssistanceFault.NONE`` when running)."""
-        return AssistanceFault(int(self._s[kern.AS_FAULT]))
+        return AssistanceFault(int(self._s["fault"][0]))
 
     @property
     def command(self) -> float:
         """The last command, N·m."""
-        return float(self._s[kern.AS_CMD])
+        return float(self._s["cmd"][0])
 
     @property
     def state(self) -> AssistanceState:

@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numpy.lib.recfunctions import structured_to_unstructured
 from scipy.signal import bilinear
 
 from nmbc.control import _kernels as kern
@@ -106,20 +107,20 @@ class ControllerDesign:
         return replace(self, alpha=float(alpha))
 
     def packed(self) -> np.ndarray:
-        """The kernel's parameter array (layout ``C_*`` in ``_kernels``)."""
-        p = np.zeros(kern.C_N_PARAMS)
-        p[kern.C_KFF] = 1.0 + self.kp
-        p[kern.C_KP] = self.kp
-        p[kern.C_KD] = self.kd
-        p[kern.C_FS] = self.sample_rate
-        p[kern.C_DA] = self.derivative_pole
-        p[kern.C_F : kern.C_F + 3] = self.f_b
-        p[kern.C_F + 3 : kern.C_F + 5] = self.f_a[1:]
-        p[kern.C_Q : kern.C_Q + 3] = self.q_b
-        p[kern.C_Q + 3 : kern.C_Q + 5] = self.q_a[1:]
-        p[kern.C_ALPHA] = self.alpha
-        p[kern.C_TAU_LIMIT] = self.torque_limit
-        p[kern.C_DOB_DELAY] = self.dob_delay_samples
+        """The kernel's parameters, a ``(1,)`` record array of ``_kernels.CONTROLLER``."""
+        p = np.zeros(1, dtype=kern.CONTROLLER)
+        p["kff"] = 1.0 + self.kp
+        p["kp"] = self.kp
+        p["kd"] = self.kd
+        p["fs"] = self.sample_rate
+        p["da"] = self.derivative_pole
+        p["f"][0, :3] = self.f_b
+        p["f"][0, 3:] = self.f_a[1:]
+        p["q"][0, :3] = self.q_b
+        p["q"][0, 3:] = self.q_a[1:]
+        p["alpha"] = self.alpha
+        p["tau_limit"] = self.torque_limit
+        p["dob_delay"] = self.dob_delay_samples
         return p
 
 
@@ -211,6 +212,12 @@ def design_gains(config: ControlConfig, alpha: float = 0.0) -> ControllerDesign:
     )
 
 
+def new_controller_state() -> np.ndarray:
+    """A torque controller's state at rest, no fault: a ``(1,)`` record array of
+    ``_kernels.CONTROLLER_STATE`` (what :class:`TorqueController` and :func:`simulate` step)."""
+    return np.zeros(1, dtype=kern.CONTROLLER_STATE)
+
+
 @dataclass(frozen=True)
 class ControllerState:
     """A snapshot of the controller's committed state (for logging and tests)."""
@@ -238,7 +245,7 @@ class TorqueController:
     def __init__(self, design: ControllerDesign) -> None:
         self.design = design
         self._p = design.packed()
-        self._s = np.zeros(kern.CS_N_STATE)
+        self._s = new_controller_state()
 
     def step(self, reference: float, measured_spring_torque: float) -> float:
         """Motor torque command (N·m) for a torque reference and the measured spring torque.
@@ -246,10 +253,10 @@ class TorqueController:
         A NaN or infinite input latches a fault: the command is 0 (motor torque off) until
         :meth:`reset`.
         """
-        before = self._s[kern.CS_FAULT]
+        before = self._s["fault"][0]
         r, y = float(reference), float(measured_spring_torque)
-        tau = kern._controller_step(self._p, self._s, r, y)
-        if before == 0 and self._s[kern.CS_FAULT] != 0:
+        tau = kern._controller_one(self._p, self._s, r, y)
+        if before == 0 and self._s["fault"][0] != 0:
             log.warning("torque controller fault %d: motor command latched to 0", self.fault)
         return float(tau)
 
@@ -265,21 +272,21 @@ class TorqueController:
 
     def reset(self) -> None:
         """Clear the state and any latched fault; the next tick starts at rest."""
-        self._s[:] = 0.0
+        self._s[:] = new_controller_state()
 
     @property
     def fault(self) -> int:
         """0 when running, else the fault code (see ``AssistanceFault``)."""
-        return int(self._s[kern.CS_FAULT])
+        return int(self._s["fault"][0])
 
     @property
     def state(self) -> ControllerState:
         """A snapshot of the state."""
         return ControllerState(
             fault=self.fault,
-            disturbance_estimate=float(self._s[kern.CS_DHAT]),
-            inner_reference=float(self._s[kern.CS_U]),
-            raw=tuple(self._s.tolist()),
+            disturbance_estimate=float(self._s["dhat"][0]),
+            inner_reference=float(self._s["u"][0]),
+            raw=tuple(structured_to_unstructured(self._s, dtype=float)[0].tolist()),
         )
 
 
@@ -294,15 +301,15 @@ def closed_loop_tick(
     ``plant.advance(motor, joint_angle)``, without their per-call overhead (the runtime does
     this every tick). Returns the spring torque measured after the tick (N·m).
     """
-    before = controller._s[kern.CS_FAULT]
+    before = controller._s["fault"][0]
     d = plant._disc
     v = (float(joint_angle) - plant._theta) * plant.params.sample_rate
-    measured = kern._closed_loop_tick(
+    measured = kern._closed_loop_one(
         controller._p, controller._s, plant._pp, d.ad, d.bd, d.cbar, d.dbar,
         plant._x, plant._pending, float(reference), v, plant._out,
     )  # fmt: skip
     plant._theta = float(joint_angle)
-    if before == 0 and controller._s[kern.CS_FAULT] != 0:
+    if before == 0 and controller._s["fault"][0] != 0:
         log.warning("torque controller fault %d: motor command latched to 0", controller.fault)
     return float(measured)
 
@@ -413,7 +420,7 @@ def simulate(
     pending = np.zeros(plant.delay_samples)
     kern._simulate(
         design.packed(),
-        np.zeros(kern.CS_N_STATE),
+        new_controller_state(),
         plant.packed(),
         disc.ad,
         disc.bd,

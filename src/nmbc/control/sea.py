@@ -126,16 +126,16 @@ class SeaParams:
         return A, B, C, D
 
     def packed(self) -> np.ndarray:
-        """The kernel's parameter array (layout ``P_*`` in ``_kernels``)."""
-        p = np.zeros(kern.P_N_PARAMS)
-        p[kern.P_K] = self.stiffness
-        p[kern.P_COULOMB] = self.coulomb_friction
-        p[kern.P_COULOMB_W] = self.coulomb_smoothing
-        p[kern.P_PEAK] = self.peak_torque
-        p[kern.P_W_MAX] = self.max_output_speed
-        p[kern.P_BAND] = self.speed_limit_band
-        p[kern.P_QUANT] = self.deflection_step
-        p[kern.P_FS] = self.sample_rate
+        """The kernel's parameters, a ``(1,)`` record array of ``_kernels.PLANT``."""
+        p = np.zeros(1, dtype=kern.PLANT)
+        p["k"] = self.stiffness
+        p["coulomb"] = self.coulomb_friction
+        p["coulomb_w"] = self.coulomb_smoothing
+        p["peak"] = self.peak_torque
+        p["w_max"] = self.max_output_speed
+        p["band"] = self.speed_limit_band
+        p["quant"] = self.deflection_step
+        p["fs"] = self.sample_rate
         return p
 
 
@@ -210,7 +210,7 @@ class SeaPlant:
 
     def measure(self) -> float:
         """Spring torque the device measures now (N·m, quantised deflection × k)."""
-        return float(kern._measure(self._pp, self._x))
+        return float(kern._plant_measure(self._pp, self._x))
 
     @property
     def spring_torque(self) -> float:
@@ -229,7 +229,7 @@ class SeaPlant:
             applied = command
         v = (float(joint_angle) - self._theta) * self.params.sample_rate
         d = self._disc
-        kern._plant_tick(
+        kern._plant_advance(
             self._pp, d.ad, d.bd, d.cbar, d.dbar, self._x, float(applied), v, self._out
         )
         self._theta = float(joint_angle)

@@ -158,12 +158,12 @@ def command_tick(
     """Assistance per side, then the guard; ``cmd`` (N·m) is updated in place.
 
     The Python path's ``tick_command``: ``a_p``/``a_s`` are the sides' assistance parameters
-    and states (rows; while ``tripped`` each side is tripped as ``Assistance.trip`` does);
-    a side whose assistance latches a fault zeroes the target of every side at once, as the
-    loop's safety trip does; the guard is ``CommandGuard.step`` (±limit, ``max_step`` per
-    tick, to zero while tripped, stopping or faulted). ``targets`` is scratch. Returns the
-    first side whose assistance latched a fault this tick or before (-1: none), unless
-    ``tripped``.
+    and states (``(n,)`` record arrays of ``nmbc.control``'s kernels; while ``tripped`` each
+    side is tripped as ``Assistance.trip`` does); a side whose assistance latches a fault
+    zeroes the target of every side at once, as the loop's safety trip does; the guard is
+    ``CommandGuard.step`` (±limit, ``max_step`` per tick, to zero while tripped, stopping or
+    faulted). ``targets`` is scratch. Returns the first side whose assistance latched a fault
+    this tick or before (-1: none), unless ``tripped``.
     """
     n = cmd.shape[0]
     age = 0.0
@@ -173,14 +173,12 @@ def command_tick(
             age = 0.0
     if tripped:
         for i in range(n):
-            if a_s[i, ck.AS_FAULT] == ck.FAULT_NONE:
-                a_s[i, ck.AS_FAULT] = ck.FAULT_EXTERNAL
-            a_s[i, ck.AS_CMD] = 0.0
+            ck._assistance_trip(a_s[i])
     faulted = -1
     for i in range(n):
         torque = est[i] if have_est else 0.0
         targets[i] = ck._assistance_step(a_p[i], a_s[i], torque, age)
-        if not tripped and faulted < 0 and a_s[i, ck.AS_FAULT] != ck.FAULT_NONE:
+        if not tripped and faulted < 0 and a_s[i].fault != ck.AssistanceFault.NONE:
             faulted = i
     zero = tripped or stopping or faulted >= 0
     for i in range(n):
@@ -414,8 +412,7 @@ def command_loop(sh, assistance, actuator, model, io):
         t_wake = _now(gettime, ts)
         if st.reset != 0:
             for k in range(n):
-                for m in range(a_s.shape[1]):
-                    a_s[k, m] = 0.0
+                ck._assistance_reset(a_s[k])
             st.fault = 0
             st.tripped = 0
             st.model_fault = 0
@@ -431,7 +428,7 @@ def command_loop(sh, assistance, actuator, model, io):
             targets, cmd,
         )  # fmt: skip
         if faulted >= 0 and st.fault == 0:
-            st.fault = faulted * 16 + np.int64(a_s[faulted, ck.AS_FAULT])
+            st.fault = faulted * 16 + a_s[faulted].fault
         t_pub = _now(gettime, ts)
         if cmd_handle != 0 and push(cmd_handle, cmd.ctypes.data, t_pub, 1) != 0:
             st.push_errors += 1

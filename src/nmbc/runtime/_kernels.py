@@ -306,6 +306,18 @@ class Actuator(NamedTuple):
     out: np.ndarray  # the measured spring torques, N·m
 
 
+def idle_actuator(n: int) -> Actuator:
+    """A typed placeholder :class:`Actuator` of ``n`` sides for a run without one (the
+    compiled command path never steps it)."""
+    z1, z2 = np.zeros((n, 1)), np.zeros((n, 2, 2))
+    return Actuator(
+        np.zeros(n, ck.CONTROLLER), np.zeros(n, ck.CONTROLLER_STATE), np.zeros(n, ck.PLANT),
+        z2, z2.copy(), z2.copy(), z2.copy(), np.zeros((n, 2)), z1.copy(), np.zeros((n, 3)),
+        np.zeros(n), 1.0, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+        np.zeros(8), np.zeros(4, dtype=np.int64), np.zeros(n),
+    )  # fmt: skip
+
+
 @jit(inline="always")
 def _actuator_step(a, command, angles):
     """:func:`_actuator_tick` on an :class:`Actuator`."""

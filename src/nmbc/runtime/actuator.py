@@ -68,9 +68,10 @@ class SimulatedActuator:
         plants = [SeaPlant(plant, joint_angle=0.0) for _ in range(n)]
         self.sample_rate = float(plant.sample_rate)
         # The state the kernel steps, one row per side (the objects above work on views).
-        self._c_p = np.ascontiguousarray(np.vstack([c._p for c in controllers]))
-        self._c_s = np.ascontiguousarray(np.vstack([c._s for c in controllers]))
-        self._p_pp = np.ascontiguousarray(np.vstack([p._pp for p in plants]))
+        # Parameters and states of the controllers and plants: (n,) record arrays.
+        self._c_p = np.ascontiguousarray(np.concatenate([c._p for c in controllers]))
+        self._c_s = np.ascontiguousarray(np.concatenate([c._s for c in controllers]))
+        self._p_pp = np.ascontiguousarray(np.concatenate([p._pp for p in plants]))
         self._p_ad = np.ascontiguousarray(np.stack([p._disc.ad for p in plants]), dtype=float)
         self._p_bd = np.ascontiguousarray(np.stack([p._disc.bd for p in plants]), dtype=float)
         self._p_cbar = np.ascontiguousarray(np.stack([p._disc.cbar for p in plants]), dtype=float)
@@ -81,7 +82,7 @@ class SimulatedActuator:
         )
         self._p_out = np.ascontiguousarray(np.vstack([p._out for p in plants]))
         for k, (c, p) in enumerate(zip(controllers, plants, strict=True)):
-            c._s = self._c_s[k]
+            c._s = self._c_s[k : k + 1]
             p._x, p._pending, p._out = self._p_x[k], self._p_pending[k], self._p_out[k]
         self._p_theta = np.zeros(n)  # the load's angle at the last tick, relative, rad
         # Interpolation of the load between frames (rad, relative to the first frame).

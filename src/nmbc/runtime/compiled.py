@@ -160,13 +160,8 @@ class CompiledCommandPath:
                 )
             handles.append(handle)
         has_act = act is not None
-        if act is None:  # typed placeholders: the kernel never touches them
-            z1, z2 = np.zeros((n, 1)), np.zeros((n, 2, 2))
-            act = rk.Actuator(
-                z1, z1.copy(), z1.copy(), z2, z2.copy(), z2.copy(), z2.copy(), z1.copy(),
-                z1.copy(), z1.copy(), np.zeros(n), 1.0, np.zeros(n), np.zeros(n), np.zeros(n),
-                np.zeros(n), np.zeros(n), np.zeros(8), np.zeros(4, dtype=np.int64), np.zeros(n),
-            )  # fmt: skip
+        if act is None:  # a typed placeholder: the kernel never touches it
+            act = rk.idle_actuator(n)
         try:
             push = cmdk.lsl_push_function()
         except ImportError:  # no pylsl: no outlet either, the kernel never pushes

@@ -282,10 +282,11 @@ class ControlAssistance:
         self._a = bilateral
         self.dof_names = tuple(bilateral.coordinates)
         self._sides = [bilateral.sides[c] for c in self.dof_names]
-        self._p = np.ascontiguousarray(np.vstack([s._p for s in self._sides]))
-        self._s = np.ascontiguousarray(np.vstack([s._s for s in self._sides]))
+        # (n,) record arrays; each side keeps a (1,) view of its row
+        self._p = np.ascontiguousarray(np.concatenate([s._p for s in self._sides]))
+        self._s = np.ascontiguousarray(np.concatenate([s._s for s in self._sides]))
         for i, side in enumerate(self._sides):
-            side._p, side._s = self._p[i], self._s[i]
+            side._p, side._s = self._p[i : i + 1], self._s[i : i + 1]
         self._out = np.zeros(len(self.dof_names))
         self._n_faulted = 0
         # Scratch copies that only warm_up() steps (zero in, zero out).
@@ -297,7 +298,7 @@ class ControlAssistance:
     def warm_up(self) -> None:
         """Step scratch copies with zero torque (touches :meth:`step`'s code; the real state
         is untouched; see ``RealtimeLoop.warm_up``)."""
-        self._warm_s[:] = 0.0
+        self._warm_s[:] = np.zeros_like(self._warm_s)
         ck._assistance_sides(self._warm_p, self._warm_s, self._warm_in, 0.0, self._warm_out)
 
     def compiled_parts(self) -> tuple[np.ndarray, np.ndarray, None]:
@@ -317,7 +318,7 @@ class ControlAssistance:
     def trip(self, cause: str) -> None:
         """Latch an external fault on every side."""
         self._a.trip(cause)
-        self._n_faulted = int(np.count_nonzero(self._s[:, ck.AS_FAULT] != ck.FAULT_NONE))
+        self._n_faulted = int(np.count_nonzero(self._s["fault"] != AssistanceFault.NONE))
 
     def reset(self) -> None:
         """Clear the faults of every side."""
@@ -333,9 +334,9 @@ class ControlAssistance:
     def fault_reason(self) -> str:
         """The sides' latched faults, for people."""
         return ", ".join(
-            f"{c}: {AssistanceFault(int(self._s[i, ck.AS_FAULT])).name}"
+            f"{c}: {AssistanceFault(int(self._s['fault'][i])).name}"
             for i, c in enumerate(self.dof_names)
-            if self._s[i, ck.AS_FAULT] != ck.FAULT_NONE
+            if self._s["fault"][i] != AssistanceFault.NONE
         )
 
 

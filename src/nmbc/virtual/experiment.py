@@ -46,6 +46,7 @@ from nmbc.control import (
     load_control_config,
 )
 from nmbc.control import _kernels as ckern
+from nmbc.control.controller import new_controller_state
 from nmbc.control.passivity import design_controller
 from nmbc.control.sea import discretize
 from nmbc.emg.mvc import MvcNormaliser
@@ -171,7 +172,7 @@ class _Actuator:
     @classmethod
     def make(cls, design, plant: SeaParams) -> _Actuator:
         return cls(
-            design.packed(), plant.packed(), discretize(plant), np.zeros(ckern.CS_N_STATE),
+            design.packed(), plant.packed(), discretize(plant), new_controller_state(),
             np.zeros(2), np.zeros(plant.delay_samples),
         )  # fmt: skip
 
