@@ -90,7 +90,6 @@ LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.muscle.activation", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.muscle.mtu", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
-    ("nmbc.runtime.safety", "nmbc.runtime._kernels"): "runtime18",
 }
 
 

@@ -38,9 +38,13 @@ def test_check_chunk_matches_reference(kind, seed):
     low, high = np.full(k, -1.0), np.full(k, 1.0)
     fs, sat_s, flat_s, tol, gap = 3.0, 0.02, 0.25, 0.0, 0.5
     ref = StreamChecker(kind, period, gap, low, high, fs, sat_s, flat_s, tol)
-    kk = {"emg": K.KIND_EMG, "angles": K.KIND_ANGLES, "other": K.KIND_OTHER}[kind]
-    state = np.array([np.nan, 0.0])
-    prev, run, sat = np.zeros(k), np.zeros(k), np.full(k, np.nan)
+    kk = {"emg": K.StreamKind.EMG, "angles": K.StreamKind.ANGLES, "other": K.StreamKind.OTHER}
+    settings = np.zeros(1, K.CHECK_SETTINGS)
+    settings[0] = (kk[kind], period, gap, fs, sat_s, flat_s, tol)
+    state = np.zeros(1, K.CHECK_STATE)
+    state["last_time"] = np.nan
+    channels = np.zeros(k, K.CHANNEL)
+    channels["low"], channels["high"], channels["sat_start"] = low, high, np.nan
     rng = np.random.default_rng(100 + seed)
     i = 0
     n_checked = 0
@@ -48,42 +52,24 @@ def test_check_chunk_matches_reference(kind, seed):
     while i < n:
         m = int(rng.integers(1, 9))  # chunks of any size
         xs, ts = x[i : i + m], t[i : i + m]
-        flags = np.zeros(len(ts), dtype=np.int64)
-        aux = np.zeros((len(ts), 2))
+        rows = np.zeros(len(ts), K.ROW_CHECK)
         status = np.zeros((len(ts), k), dtype=np.int64)
-        K._check_chunk(
-            np.ascontiguousarray(xs),
-            ts,
-            kk,
-            period,
-            gap,
-            low,
-            high,
-            fs,
-            sat_s,
-            flat_s,
-            tol,
-            state,
-            prev,
-            run,
-            sat,
-            flags,
-            aux,
-            status,
-        )
+        K._check_chunk(np.ascontiguousarray(xs), ts, settings, state, channels, rows, status)
+        flags = rows["flags"]
         for j in range(len(ts)):
             f, missing, bad, st = ref.sample(float(ts[j]), [float(v) for v in xs[j]])
             assert flags[j] == f, (i + j, flags[j], f)
-            assert aux[j, 0] == missing
-            assert aux[j, 1] == bad
+            assert rows["missing"][j] == missing
+            assert rows["bad"][j] == bad
             assert list(status[j]) == st
             seen |= f
             n_checked += 1
         i += m
     assert n_checked == n
     # The anomalies were all seen at least once.
-    expected = K.F_TIMESTAMPS | K.F_DROPPED | K.F_NONFINITE
-    expected |= {"emg": K.F_SATURATED | K.F_FLAT, "angles": K.F_ANGLE, "other": 0}[kind]
+    check = K.RowCheck
+    expected = check.TIMESTAMPS | check.DROPPED | check.NONFINITE
+    expected |= {"emg": check.SATURATED | check.FLAT, "angles": check.ANGLE, "other": 0}[kind]
     assert seen & expected == expected
 
 

@@ -11,6 +11,7 @@ faults, which is rare. Its slow twin is ``tests/reference/runtime_reference.py``
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -18,140 +19,169 @@ import numpy as np
 from nmbc._numba import jit
 from nmbc.control import _kernels as ck
 
-# Row flags (bitmask) and per-channel status bits.
-F_TIMESTAMPS = 1
-F_DROPPED = 2
-F_NONFINITE = 4
-F_ANGLE = 8
-F_SATURATED = 16
-F_FLAT = 32
 
-KIND_OTHER = 0
-KIND_EMG = 1
-KIND_ANGLES = 2
+class RowCheck(IntEnum):
+    """Row flags (a bitmask) and per-channel status bits of :func:`_check_chunk`."""
 
-# state[]: last time stamp (nan before the first), whether a previous finite row exists.
-S_LAST_TIME = 0
-S_HAS_PREV = 1
-S_N = 2
+    TIMESTAMPS = 1  # not after the previous time stamp
+    DROPPED = 2  # samples missing before the row
+    NONFINITE = 4
+    ANGLE = 8  # an angle outside its range (channel bit too)
+    SATURATED = 16  # EMG at full scale for the saturation time (channel bit too)
+    FLAT = 32  # EMG flat for the flat-line time (channel bit too)
+
+
+class StreamKind(IntEnum):
+    """Which checks :func:`_check_chunk` runs beyond time stamps and finiteness."""
+
+    OTHER = 0
+    EMG = 1  # saturation and flat line
+    ANGLES = 2  # ranges
+
+
+_F, _I = np.float64, np.int64
+
+#: What :func:`_check_chunk` checks on one stream (one record).
+CHECK_SETTINGS = np.dtype(
+    [
+        ("kind", _I),  # a StreamKind
+        ("period", _F),  # nominal sample period, s (0: an irregular stream, no gap check)
+        ("gap_limit", _F),  # a gap trips when dt / period - 1 (samples missing) exceeds this
+        ("full_scale", _F),  # EMG full scale; |x| >= 0.98 full_scale is saturated; <= 0: off
+        ("saturation_s", _F),  # s at full scale before a saturation
+        ("flat_s", _F),  # s without change before a flat line
+        ("flat_tolerance", _F),  # the change counted as none
+    ],
+    align=True,
+)
+#: What :func:`_check_chunk` carries between calls on one stream (one record).
+CHECK_STATE = np.dtype(
+    [
+        ("last_time", _F),  # the last finite time stamp (NaN before the first), s
+        ("has_prev", _I),  # whether a previous finite row exists
+    ],
+    align=True,
+)
+#: One channel of a stream: its range and what the checks carry between calls.
+CHANNEL = np.dtype(
+    [
+        ("low", _F),  # the channel's range (angles), rad
+        ("high", _F),
+        ("prev", _F),  # the last finite row's value
+        ("run_start", _F),  # start of the current flat run, s
+        ("sat_start", _F),  # start of the current full-scale run, s (NaN: not at full scale)
+    ],
+    align=True,
+)
+#: What :func:`_check_chunk` finds on one row.
+ROW_CHECK = np.dtype(
+    [
+        ("flags", _I),  # RowCheck bits
+        ("missing", _F),  # samples missing before the row
+        ("bad", _I),  # the first non-finite channel (-1: none)
+    ],
+    align=True,
+)
 
 # Durations are differences of large time stamps (~1e3–1e6 s): allow for their rounding.
 EPS = 1e-7
 
 
 @jit
-def _check_chunk(
-    values: np.ndarray,
-    timestamps: np.ndarray,
-    kind: int,
-    period: float,
-    gap_limit: float,
-    low: np.ndarray,
-    high: np.ndarray,
-    full_scale: float,
-    saturation_s: float,
-    flat_s: float,
-    flat_tolerance: float,
-    state: np.ndarray,
-    prev: np.ndarray,
-    run_start: np.ndarray,
-    sat_start: np.ndarray,
-    flags: np.ndarray,
-    aux: np.ndarray,
-    status: np.ndarray,
-) -> int:
+def _check_chunk(values, timestamps, settings, state, channels, rows, status):
     """Check ``values`` ``(n, k)`` stamped ``timestamps`` ``(n,)``; returns the flagged rows.
 
     Parameters
     ----------
-    kind
-        ``KIND_OTHER``, ``KIND_EMG`` (saturation and flat line) or ``KIND_ANGLES`` (ranges).
-    period
-        Nominal sample period in s, 0 for an irregular stream (no gap check).
-    gap_limit
-        A gap trips when ``dt / period - 1`` (samples missing) exceeds this.
-    low, high
-        Per channel range (angles).
-    full_scale
-        EMG full scale; ``|x| >= 0.98 full_scale`` counts as saturated; ``<= 0`` disables.
-    saturation_s, flat_s, flat_tolerance
-        Saturation and flat-line durations (s) and the change counted as none.
-    state, prev, run_start, sat_start
-        Carried between calls (see ``S_*``; ``prev``: last finite row; ``run_start``: start of
-        the current flat run per channel; ``sat_start``: start of the current full-scale run,
-        nan when not at full scale).
-    flags, aux, status
-        Outputs per row: flag bits; ``aux[i, 0]`` samples missing before row ``i``,
-        ``aux[i, 1]`` first non-finite channel; ``status[i, c]`` the channel bits
-        (``F_ANGLE``, ``F_SATURATED``, ``F_FLAT``).
+    settings
+        ``(1,)`` :data:`CHECK_SETTINGS`: the stream's kind and thresholds.
+    state
+        ``(1,)`` :data:`CHECK_STATE`, carried between calls.
+    channels
+        ``(k,)`` :data:`CHANNEL`: per channel, the range (angles) and the carried values.
+    rows, status
+        Outputs per row: ``rows`` ``(n,)`` :data:`ROW_CHECK` (flag bits, samples missing
+        before the row, first non-finite channel); ``status[i, c]`` the channel bits
+        (``RowCheck.ANGLE``, ``SATURATED``, ``FLAT``).
     """
+    cfg = settings[0]
+    st = state[0]
+    kind = cfg.kind
+    period = cfg.period
+    gap_limit = cfg.gap_limit
+    full_scale = cfg.full_scale
+    saturation_s = cfg.saturation_s
+    flat_s = cfg.flat_s
+    flat_tolerance = cfg.flat_tolerance
     n, k = values.shape
     n_flagged = 0
     for i in range(n):
         f = 0
         t = timestamps[i]
-        aux[i, 0] = 0.0
-        aux[i, 1] = -1.0
+        row = rows[i]
+        row.missing = 0.0
+        row.bad = -1
         for c in range(k):
             status[i, c] = 0
-        last = state[S_LAST_TIME]
+        last = st.last_time
         if last == last:
             dt = t - last
             if not dt > 0.0:
-                f |= F_TIMESTAMPS
+                f |= RowCheck.TIMESTAMPS
             elif period > 0.0:
                 missing = dt / period - 1.0
                 if missing > gap_limit:
-                    f |= F_DROPPED
+                    f |= RowCheck.DROPPED
                     m = float(round(missing))
-                    aux[i, 0] = m if m >= 1.0 else 1.0
+                    row.missing = m if m >= 1.0 else 1.0
         if math.isfinite(t):
-            state[S_LAST_TIME] = t
+            st.last_time = t
         bad = -1
         for c in range(k):
             if not math.isfinite(values[i, c]):
                 bad = c
                 break
         if bad >= 0:
-            f |= F_NONFINITE
-            aux[i, 1] = bad
-            flags[i] = f
+            f |= RowCheck.NONFINITE
+            row.bad = bad
+            row.flags = f
             n_flagged += 1
             continue
-        if kind == KIND_ANGLES:
+        if kind == StreamKind.ANGLES:
             for c in range(k):
                 v = values[i, c]
-                if v < low[c] or v > high[c]:
-                    status[i, c] = F_ANGLE
-                    f |= F_ANGLE
-        elif kind == KIND_EMG:
-            first = state[S_HAS_PREV] == 0.0
+                if v < channels[c].low or v > channels[c].high:
+                    status[i, c] = RowCheck.ANGLE
+                    f |= RowCheck.ANGLE
+        elif kind == StreamKind.EMG:
+            first = st.has_prev == 0
             for c in range(k):
+                ch = channels[c]
                 v = values[i, c]
                 if first:
-                    run_start[c] = t
-                    sat_start[c] = np.nan
+                    ch.run_start = t
+                    ch.sat_start = np.nan
                 sat = False
                 if full_scale > 0.0:
                     if abs(v) >= 0.98 * full_scale:
-                        if sat_start[c] != sat_start[c]:
-                            sat_start[c] = t
-                        sat = t - sat_start[c] >= saturation_s - EPS
+                        if ch.sat_start != ch.sat_start:
+                            ch.sat_start = t
+                        sat = t - ch.sat_start >= saturation_s - EPS
                     else:
-                        sat_start[c] = np.nan
-                if not first and abs(v - prev[c]) > flat_tolerance:
-                    run_start[c] = t
-                flat = (t - run_start[c] >= flat_s - EPS) and not sat
+                        ch.sat_start = np.nan
+                if not first and abs(v - ch.prev) > flat_tolerance:
+                    ch.run_start = t
+                flat = (t - ch.run_start >= flat_s - EPS) and not sat
                 if sat:
-                    status[i, c] |= F_SATURATED
-                    f |= F_SATURATED
+                    status[i, c] |= RowCheck.SATURATED
+                    f |= RowCheck.SATURATED
                 if flat:
-                    status[i, c] |= F_FLAT
-                    f |= F_FLAT
+                    status[i, c] |= RowCheck.FLAT
+                    f |= RowCheck.FLAT
         for c in range(k):
-            prev[c] = values[i, c]
-        state[S_HAS_PREV] = 1.0
-        flags[i] = f
+            channels[c].prev = values[i, c]
+        st.has_prev = 1
+        row.flags = f
         if f:
             n_flagged += 1
     return n_flagged
@@ -178,7 +208,7 @@ def _check_excitations(
                 if sat_start[c] != sat_start[c]:
                     sat_start[c] = t
                 if t - sat_start[c] >= saturation_s - EPS:
-                    status[i, c] = F_SATURATED
+                    status[i, c] = RowCheck.SATURATED
                     any_sat = True
             else:
                 sat_start[c] = np.nan
@@ -191,48 +221,41 @@ def warm_up() -> None:
     """Compile (or load from the cache) both kernels now, not at the first sample of a run."""
     x = np.zeros((1, 1))
     t = np.zeros(1)
-    one = np.zeros(1)
-    _check_chunk(
-        x,
-        t,
-        KIND_EMG,
-        0.001,
-        0.5,
-        one - 1.0,
-        one + 1.0,
-        1.0,
-        0.02,
-        0.25,
-        0.0,
-        np.array([np.nan, 0.0]),
-        np.zeros(1),
-        np.zeros(1),
-        np.full(1, np.nan),
-        np.zeros(1, dtype=np.int64),
-        np.zeros((1, 2)),
-        np.zeros((1, 1), dtype=np.int64),
-    )
+    settings = np.zeros(1, CHECK_SETTINGS)
+    settings[0] = (StreamKind.EMG, 0.001, 0.5, 1.0, 0.02, 0.25, 0.0)
+    state = np.zeros(1, CHECK_STATE)
+    state["last_time"] = np.nan
+    channels = np.zeros(1, CHANNEL)
+    channels[0] = (-1.0, 1.0, 0.0, 0.0, np.nan)
+    rows = np.zeros(1, ROW_CHECK)
+    _check_chunk(x, t, settings, state, channels, rows, np.zeros((1, 1), dtype=np.int64))
     _check_excitations(x, t, 2.0, 0.02, np.full(1, np.nan), np.zeros((1, 1), dtype=np.int64))
 
 
 # ---- the simulated actuator (nmbc.runtime.actuator) ------------------------------------------
-# ai[]: whether the first frame was seen, ticks left to the target, ticks since the newest
-# frame, frame intervals seen.
-AI_HAS_Q0 = 0
-AI_REMAINING = 1
-AI_SINCE_FRAME = 2
-AI_N_INTERVALS = 3
+#: Where the load's interpolation between frames stands (one record).
+LOAD_TRACKER = np.dtype(
+    [
+        ("has_q0", _I),  # whether the first frame was seen
+        ("remaining", _I),  # ticks left to the target
+        ("since_frame", _I),  # ticks since the newest frame
+        ("n_intervals", _I),  # frame intervals seen
+    ],
+    align=True,
+)
 
 
 @jit
 def _load_position(angles, q0, rel, target, pos, inc, intervals, ai):
     """The load angle (rad, relative to the first frame) this tick, moving linearly to each new
-    frame over the median frame interval (``intervals``, ticks). Updates ``pos``."""
+    frame over the median frame interval (``intervals``, ticks). Updates ``pos``; ``ai`` is a
+    ``(1,)`` :data:`LOAD_TRACKER`."""
     n = angles.shape[0]
-    if ai[AI_HAS_Q0] == 0:
+    tr = ai[0]
+    if tr.has_q0 == 0:
         for i in range(n):
             q0[i] = angles[i]
-        ai[AI_HAS_Q0] = 1
+        tr.has_q0 = 1
     new_frame = False
     for i in range(n):
         r = angles[i] - q0[i]
@@ -240,27 +263,27 @@ def _load_position(angles, q0, rel, target, pos, inc, intervals, ai):
         if r != target[i]:
             new_frame = True
     if new_frame:
-        if ai[AI_SINCE_FRAME] > 0:
-            intervals[ai[AI_N_INTERVALS] % intervals.shape[0]] = ai[AI_SINCE_FRAME]
-            ai[AI_N_INTERVALS] += 1
-        m = min(ai[AI_N_INTERVALS], intervals.shape[0])
+        if tr.since_frame > 0:
+            intervals[tr.n_intervals % intervals.shape[0]] = tr.since_frame
+            tr.n_intervals += 1
+        m = min(tr.n_intervals, intervals.shape[0])
         ticks = 1
         if m > 0:
             ticks = int(np.rint(np.median(intervals[:m])))
-        ai[AI_REMAINING] = max(ticks, 1)
+        tr.remaining = max(ticks, 1)
         for i in range(n):
             target[i] = rel[i]
-            inc[i] = (target[i] - pos[i]) / ai[AI_REMAINING]
-        ai[AI_SINCE_FRAME] = 0
-    ai[AI_SINCE_FRAME] += 1
-    if ai[AI_REMAINING] > 1:
+            inc[i] = (target[i] - pos[i]) / tr.remaining
+        tr.since_frame = 0
+    tr.since_frame += 1
+    if tr.remaining > 1:
         for i in range(n):
             pos[i] += inc[i]
-        ai[AI_REMAINING] -= 1
+        tr.remaining -= 1
     else:
         for i in range(n):
             pos[i] = target[i]
-        ai[AI_REMAINING] = 0
+        tr.remaining = 0
 
 
 @jit
@@ -314,7 +337,7 @@ def idle_actuator(n: int) -> Actuator:
         np.zeros(n, ck.CONTROLLER), np.zeros(n, ck.CONTROLLER_STATE), np.zeros(n, ck.PLANT),
         z2, z2.copy(), z2.copy(), z2.copy(), np.zeros((n, 2)), z1.copy(), np.zeros((n, 3)),
         np.zeros(n), 1.0, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros(8), np.zeros(4, dtype=np.int64), np.zeros(n),
+        np.zeros(8), np.zeros(1, LOAD_TRACKER), np.zeros(n),
     )  # fmt: skip
 
 

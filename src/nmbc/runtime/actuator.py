@@ -92,7 +92,7 @@ class SimulatedActuator:
         self._pos = np.zeros(n)
         self._inc = np.zeros(n)
         self._intervals = np.zeros(N_INTERVALS)  # ticks between recent frames
-        self._ai = np.zeros(4, dtype=np.int64)  # has q0, ticks remaining, since frame, n seen
+        self._ai = np.zeros(1, dtype=rk.LOAD_TRACKER)  # where the interpolation stands
         self._out = np.zeros(n)
         a = self._arrays()
         self._args_head, self._args_tail = a[:11], a[11:]  # the kernel's state arguments

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from nmbc.runtime import _kernels as K  # noqa: N812
+from nmbc.runtime._kernels import RowCheck, StreamKind
 from nmbc.runtime.faults import CONDITIONS, Fault, FaultCause
 from nmbc.runtime.guard import CommandGuard
 from nmbc.runtime.safety_config import (
@@ -61,16 +62,11 @@ class _StreamState:
     last_receive: float = math.nan  # local clock when the last sample arrived
     n_samples: int = 0
     n_dropped: int = 0
-    # Kernel state and work buffers (see nmbc.runtime._kernels._check_chunk).
-    kernel_kind: int = 0
-    state: np.ndarray = field(default_factory=lambda: np.array([np.nan, 0.0]))
-    prev: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    run_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    sat_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    low: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    high: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    flags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    aux: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    # Kernel records and work buffers (see nmbc.runtime._kernels._check_chunk).
+    settings: np.ndarray = field(default_factory=lambda: np.zeros(1, K.CHECK_SETTINGS))
+    state: np.ndarray = field(default_factory=lambda: _check_state())
+    channels: np.ndarray = field(default_factory=lambda: np.zeros(0, K.CHANNEL))
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, K.ROW_CHECK))
     status: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
     n_active: int = 0  # channel conditions present now (angle range, saturation, flat)
     rate_start: float = math.nan  # arrival time the current rate window started
@@ -78,15 +74,21 @@ class _StreamState:
 
     @property
     def last_time(self) -> float:
-        return float(self.state[K.S_LAST_TIME])
+        return float(self.state["last_time"][0])
 
-    def buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.flags.shape[0] < n:
+    def buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.rows.shape[0] < n:
             size = max(n, 64)
-            self.flags = np.zeros(size, dtype=np.int64)
-            self.aux = np.zeros((size, 2))
+            self.rows = np.zeros(size, dtype=K.ROW_CHECK)
             self.status = np.zeros((size, len(self.channel_names)), dtype=np.int64)
-        return self.flags[:n], self.aux[:n], self.status[:n]
+        return self.rows[:n], self.status[:n]
+
+
+def _check_state() -> np.ndarray:
+    """A stream's check state before its first sample (no time stamp yet)."""
+    state = np.zeros(1, K.CHECK_STATE)
+    state["last_time"] = np.nan
+    return state
 
 
 class SafetyMonitor:
@@ -142,40 +144,37 @@ class SafetyMonitor:
             kind=kind,
             channel_names=names,
             period=1.0 / nominal_rate if nominal_rate and nominal_rate > 0 else 0.0,
-            kernel_kind={"emg": K.KIND_EMG, "angles": K.KIND_ANGLES}.get(kind, K.KIND_OTHER),
-            prev=np.zeros(k),
-            run_start=np.zeros(k),
-            sat_start=np.full(k, np.nan),
-            low=np.full(k, -np.inf),
-            high=np.full(k, np.inf),
+            channels=np.zeros(k, K.CHANNEL),
         )
+        cfg = self.config
+        kernel_kind = {"emg": StreamKind.EMG, "angles": StreamKind.ANGLES}.get(
+            kind, StreamKind.OTHER
+        )
+        settings = st.settings[0]  # a view of the record
+        settings["kind"] = kernel_kind
+        settings["period"] = st.period
+        settings["gap_limit"] = cfg.max_dropped_samples + cfg.gap_tolerance
+        settings["full_scale"] = cfg.emg_full_scale or 0.0
+        settings["saturation_s"] = cfg.saturation_s
+        settings["flat_s"] = cfg.flat_s
+        settings["flat_tolerance"] = cfg.flat_tolerance
+        ch = st.channels
+        ch["low"], ch["high"], ch["sat_start"] = -np.inf, np.inf, np.nan
         if kind == "angles":
             ranges = [self.config.angle_range(c) for c in names]
-            st.low = np.array([r[0] for r in ranges])
-            st.high = np.array([r[1] for r in ranges])
+            ch["low"] = [r[0] for r in ranges]
+            ch["high"] = [r[1] for r in ranges]
         st.buffers(64)
         self._streams[name] = st
-        cfg = self.config
         # Scratch arguments for warm_up(): the same kernels on copies, results discarded.
         self._warm_args.append(
             (
                 np.zeros((1, k)),
                 np.zeros(1),
-                st.kernel_kind,
-                st.period,
-                cfg.max_dropped_samples + cfg.gap_tolerance,
-                st.low.copy(),
-                st.high.copy(),
-                cfg.emg_full_scale or 0.0,
-                cfg.saturation_s,
-                cfg.flat_s,
-                cfg.flat_tolerance,
+                st.settings.copy(),
                 st.state.copy(),
-                st.prev.copy(),
-                st.run_start.copy(),
-                st.sat_start.copy(),
-                np.zeros(1, dtype=np.int64),
-                np.zeros((1, 2)),
+                st.channels.copy(),
+                np.zeros(1, K.ROW_CHECK),
                 np.zeros((1, k), dtype=np.int64),
             )
         )
@@ -268,37 +267,25 @@ class SafetyMonitor:
         n = values.shape[0]
         if n == 0:
             return np.ones(0, dtype=bool)
-        cfg = self.config
         if st.period > 0.0:
             self._check_rate(st, n, now)
         st.last_receive = now
         st.n_samples += n
         if self._active:
             self._clear(FaultCause.SILENT, name)
-        flags, aux, status = st.buffers(n)
+        rows, status = st.buffers(n)
         n_flagged = K._check_chunk(
             np.ascontiguousarray(values, dtype=np.float64),
             np.ascontiguousarray(timestamps, dtype=np.float64),
-            st.kernel_kind,
-            st.period,
-            cfg.max_dropped_samples + cfg.gap_tolerance,
-            st.low,
-            st.high,
-            cfg.emg_full_scale or 0.0,
-            cfg.saturation_s,
-            cfg.flat_s,
-            cfg.flat_tolerance,
+            st.settings,
             st.state,
-            st.prev,
-            st.run_start,
-            st.sat_start,
-            flags,
-            aux,
+            st.channels,
+            rows,
             status,
         )
         if n_flagged or st.n_active or self._active:
-            self._report(st, values, timestamps, flags, aux, status, now)
-        return (flags & K.F_NONFINITE) == 0
+            self._report(st, values, timestamps, rows, status, now)
+        return (rows["flags"] & RowCheck.NONFINITE) == 0
 
     def _check_rate(self, st: _StreamState, n: int, now: float) -> None:
         """Samples by arrival over ``rate_window_s`` against the declared rate.
@@ -336,19 +323,19 @@ class SafetyMonitor:
         st: _StreamState,
         values: np.ndarray,
         timestamps: np.ndarray,
-        flags: np.ndarray,
-        aux: np.ndarray,
+        rows: np.ndarray,
         status: np.ndarray,
         now: float,
     ) -> None:
         """Turn flagged rows into faults, in order, and clear conditions that ended."""
         cfg = self.config
         name = st.name
+        flags = rows["flags"]
         prev_t = math.nan
         for i in range(flags.shape[0]):
             f = int(flags[i])
             t = float(timestamps[i])
-            if f & K.F_TIMESTAMPS:
+            if f & RowCheck.TIMESTAMPS:
                 self.trip(
                     now,
                     FaultCause.TIMESTAMPS,
@@ -357,8 +344,8 @@ class SafetyMonitor:
                     + (f" ({prev_t:.6f} s)" if prev_t == prev_t else ""),
                     sample_time=t,
                 )
-            if f & K.F_DROPPED:
-                n_missing = int(aux[i, 0])
+            if f & RowCheck.DROPPED:
+                n_missing = int(rows["missing"][i])
                 st.n_dropped += n_missing
                 self.trip(
                     now,
@@ -369,8 +356,8 @@ class SafetyMonitor:
                     sample_time=t,
                 )
             prev_t = t
-            if f & K.F_NONFINITE:
-                c = int(aux[i, 1])
+            if f & RowCheck.NONFINITE:
+                c = int(rows["bad"][i])
                 self.trip(
                     now,
                     FaultCause.NONFINITE,
@@ -380,23 +367,27 @@ class SafetyMonitor:
                 )
                 continue
             self._clear(FaultCause.NONFINITE, name)
-            if f & (K.F_ANGLE | K.F_SATURATED | K.F_FLAT):
+            if f & (RowCheck.ANGLE | RowCheck.SATURATED | RowCheck.FLAT):
                 for c in np.flatnonzero(status[i]):
                     ch = st.channel_names[c]
                     v = float(values[i, c])
                     bits = int(status[i, c])
-                    if bits & K.F_ANGLE and (FaultCause.ANGLE_RANGE, name, ch) not in self._active:
+                    if (
+                        bits & RowCheck.ANGLE
+                        and (FaultCause.ANGLE_RANGE, name, ch) not in self._active
+                    ):
                         self.trip(
                             now,
                             FaultCause.ANGLE_RANGE,
                             name,
                             f"{ch} = {math.degrees(v):.1f}° outside "
-                            f"[{math.degrees(st.low[c]):.0f}°, {math.degrees(st.high[c]):.0f}°]",
+                            f"[{math.degrees(st.channels['low'][c]):.0f}°, "
+                            f"{math.degrees(st.channels['high'][c]):.0f}°]",
                             channel=ch,
                             sample_time=t,
                         )
                     if (
-                        bits & K.F_SATURATED
+                        bits & RowCheck.SATURATED
                         and (FaultCause.EMG_SATURATED, name, ch) not in self._active
                     ):
                         self.trip(
@@ -408,20 +399,21 @@ class SafetyMonitor:
                             sample_time=t,
                         )
                     if (
-                        bits & K.F_FLAT
+                        bits & RowCheck.FLAT
                         and (FaultCause.EMG_DISCONNECTED, name, ch) not in self._active
                     ):
                         self.trip(
                             now,
                             FaultCause.EMG_DISCONNECTED,
                             name,
-                            f"{ch} flat at {v:.6g} for {(t - st.run_start[c]) * 1e3:.0f} ms "
+                            f"{ch} flat at {v:.6g} for "
+                            f"{(t - st.channels['run_start'][c]) * 1e3:.0f} ms "
                             "(electrode off or cable disconnected?)",
                             channel=ch,
                             sample_time=t,
                         )
         # Channel conditions after the chunk: the last finite row tells which are present.
-        finite = np.flatnonzero((flags & K.F_NONFINITE) == 0)
+        finite = np.flatnonzero((flags & RowCheck.NONFINITE) == 0)
         if finite.size == 0:
             return
         last = status[finite[-1]]
@@ -429,11 +421,11 @@ class SafetyMonitor:
         if self._active:
             for c, ch in enumerate(st.channel_names):
                 bits = int(last[c])
-                if not bits & K.F_ANGLE:
+                if not bits & RowCheck.ANGLE:
                     self._clear(FaultCause.ANGLE_RANGE, name, ch)
-                if not bits & K.F_SATURATED:
+                if not bits & RowCheck.SATURATED:
                     self._clear(FaultCause.EMG_SATURATED, name, ch)
-                if not bits & K.F_FLAT:
+                if not bits & RowCheck.FLAT:
                     self._clear(FaultCause.EMG_DISCONNECTED, name, ch)
 
     def check_excitations(
@@ -552,7 +544,7 @@ class SafetyMonitor:
         """
         for st in self._streams.values():
             if forget_time_stamps:
-                st.state[K.S_LAST_TIME] = np.nan
+                st.state["last_time"] = np.nan
             if st.last_receive == st.last_receive:
                 st.last_receive = now
             st.rate_start, st.rate_count = math.nan, 0  # dropped samples are not a rate
