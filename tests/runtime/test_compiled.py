@@ -138,15 +138,12 @@ def test_load_position_equals_the_reference_interpolation():
     ref = _LoadPositionReference(len(DOFS))
     rng = np.random.default_rng(5)
     angles = np.array([0.1, -0.2])
-    pos = parts.pos
+    pos = parts.load["pos"]  # a view of the field
     for k in range(3000):
         if k % int(rng.integers(8, 13)) == 0 and not 1500 <= k < 1700:
             angles = angles + rng.normal(0.0, 0.01, 2)
         want = ref.step(angles.copy())
-        rk._load_position(
-            angles.copy(), parts.q0, parts.rel, parts.target, pos, parts.inc, parts.intervals,
-            parts.ai,
-        )  # fmt: skip
+        rk._load_position(angles.copy(), parts.load, parts.intervals, parts.tracker)
         np.testing.assert_allclose(pos, want, rtol=0, atol=1e-15, err_msg=f"tick {k}")
 
 

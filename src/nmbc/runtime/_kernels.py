@@ -233,6 +233,18 @@ def warm_up() -> None:
 
 
 # ---- the simulated actuator (nmbc.runtime.actuator) ------------------------------------------
+#: The load (the ankle) of one side between frames, rad relative to the first frame.
+LOAD = np.dtype(
+    [
+        ("q0", _F),  # the first frame's angle (absolute)
+        ("rel", _F),  # the newest frame's angle
+        ("target", _F),  # the frame being moved to
+        ("pos", _F),  # where the load is this tick
+        ("inc", _F),  # its change per tick
+        ("theta", _F),  # where it was at the last tick (the plant's joint speed)
+    ],
+    align=True,
+)
 #: Where the load's interpolation between frames stands (one record).
 LOAD_TRACKER = np.dtype(
     [
@@ -246,21 +258,21 @@ LOAD_TRACKER = np.dtype(
 
 
 @jit
-def _load_position(angles, q0, rel, target, pos, inc, intervals, ai):
+def _load_position(angles, load, intervals, tracker):
     """The load angle (rad, relative to the first frame) this tick, moving linearly to each new
-    frame over the median frame interval (``intervals``, ticks). Updates ``pos``; ``ai`` is a
-    ``(1,)`` :data:`LOAD_TRACKER`."""
+    frame over the median frame interval (``intervals``, ticks). Updates ``load`` (``(n,)``
+    :data:`LOAD`, its ``pos``: the angle) and ``tracker`` (``(1,)`` :data:`LOAD_TRACKER`)."""
     n = angles.shape[0]
-    tr = ai[0]
+    tr = tracker[0]
     if tr.has_q0 == 0:
         for i in range(n):
-            q0[i] = angles[i]
+            load[i].q0 = angles[i]
         tr.has_q0 = 1
     new_frame = False
     for i in range(n):
-        r = angles[i] - q0[i]
-        rel[i] = r
-        if r != target[i]:
+        r = angles[i] - load[i].q0
+        load[i].rel = r
+        if r != load[i].target:
             new_frame = True
     if new_frame:
         if tr.since_frame > 0:
@@ -272,34 +284,37 @@ def _load_position(angles, q0, rel, target, pos, inc, intervals, ai):
             ticks = int(np.rint(np.median(intervals[:m])))
         tr.remaining = max(ticks, 1)
         for i in range(n):
-            target[i] = rel[i]
-            inc[i] = (target[i] - pos[i]) / tr.remaining
+            ld = load[i]
+            ld.target = ld.rel
+            ld.inc = (ld.target - ld.pos) / tr.remaining
         tr.since_frame = 0
     tr.since_frame += 1
     if tr.remaining > 1:
         for i in range(n):
-            pos[i] += inc[i]
+            load[i].pos += load[i].inc
         tr.remaining -= 1
     else:
         for i in range(n):
-            pos[i] = target[i]
+            load[i].pos = load[i].target
         tr.remaining = 0
 
 
 @jit
-def _actuator_tick(c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, p_theta,
-                   fs, q0, rel, target, pos, inc, intervals, ai, command, angles, out):  # fmt: skip
-    """One tick of every side's controller and simulated SEA (rows of the ``c_*``/``p_*``
-    arrays, ``nmbc.control._kernels``' layouts), the load moving to ``angles`` (rad) as
+def _actuator_tick(c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p_out, load,
+                   intervals, tracker, command, angles, out):  # fmt: skip
+    """One tick of every side's controller and simulated SEA (rows: ``c_p``, ``c_s``, ``p_pp``
+    are record arrays of ``nmbc.control``'s kernels, the ``p_*`` arrays the plants'
+    discretisations and states), the load moving to ``angles`` (rad) as
     :func:`_load_position` says; ``out`` receives the measured spring torques (N·m)."""
-    _load_position(angles, q0, rel, target, pos, inc, intervals, ai)
+    _load_position(angles, load, intervals, tracker)
     for k in range(command.shape[0]):
-        v = (pos[k] - p_theta[k]) * fs
+        ld = load[k]
+        v = (ld.pos - ld.theta) * p_pp[k].fs
         out[k] = ck._closed_loop_tick(
             c_p[k], c_s[k], p_pp[k], p_ad[k], p_bd[k], p_cbar[k], p_dbar[k], p_x[k],
             p_pending[k], command[k], v, p_out[k],
         )  # fmt: skip
-        p_theta[k] = pos[k]
+        ld.theta = ld.pos
 
 
 class Actuator(NamedTuple):
@@ -307,37 +322,31 @@ class Actuator(NamedTuple):
     :func:`_actuator_tick` but the command and the angles; ``SimulatedActuator.
     compiled_parts``)."""
 
-    c_p: np.ndarray
-    c_s: np.ndarray
-    p_pp: np.ndarray
-    p_ad: np.ndarray
+    c_p: np.ndarray  # (n,) CONTROLLER
+    c_s: np.ndarray  # (n,) CONTROLLER_STATE
+    p_pp: np.ndarray  # (n,) PLANT
+    p_ad: np.ndarray  # (n, 2, 2): the plants' zero-order-hold discretisations
     p_bd: np.ndarray
     p_cbar: np.ndarray
     p_dbar: np.ndarray
-    p_x: np.ndarray
-    p_pending: np.ndarray
-    p_out: np.ndarray
-    p_theta: np.ndarray
-    fs: float
-    q0: np.ndarray
-    rel: np.ndarray
-    target: np.ndarray
-    pos: np.ndarray
-    inc: np.ndarray
-    intervals: np.ndarray
-    ai: np.ndarray
+    p_x: np.ndarray  # (n, 2): deflection rad, motor speed rad/s
+    p_pending: np.ndarray  # (n, delay): commands not yet applied, N·m
+    p_out: np.ndarray  # (n, 3): applied, tick-average spring and port torques, N·m
+    load: np.ndarray  # (n,) LOAD
+    intervals: np.ndarray  # ticks between recent frames
+    tracker: np.ndarray  # (1,) LOAD_TRACKER
     out: np.ndarray  # the measured spring torques, N·m
 
 
 def idle_actuator(n: int) -> Actuator:
     """A typed placeholder :class:`Actuator` of ``n`` sides for a run without one (the
     compiled command path never steps it)."""
-    z1, z2 = np.zeros((n, 1)), np.zeros((n, 2, 2))
+    z2 = np.zeros((n, 2, 2))
     return Actuator(
         np.zeros(n, ck.CONTROLLER), np.zeros(n, ck.CONTROLLER_STATE), np.zeros(n, ck.PLANT),
-        z2, z2.copy(), z2.copy(), z2.copy(), np.zeros((n, 2)), z1.copy(), np.zeros((n, 3)),
-        np.zeros(n), 1.0, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros(8), np.zeros(1, LOAD_TRACKER), np.zeros(n),
+        z2, z2.copy(), z2.copy(), z2.copy(), np.zeros((n, 2)), np.zeros((n, 1)),
+        np.zeros((n, 3)), np.zeros(n, LOAD), np.zeros(8), np.zeros(1, LOAD_TRACKER),
+        np.zeros(n),
     )  # fmt: skip
 
 
@@ -346,8 +355,7 @@ def _actuator_step(a, command, angles):
     """:func:`_actuator_tick` on an :class:`Actuator`."""
     _actuator_tick(
         a.c_p, a.c_s, a.p_pp, a.p_ad, a.p_bd, a.p_cbar, a.p_dbar, a.p_x, a.p_pending, a.p_out,
-        a.p_theta, a.fs, a.q0, a.rel, a.target, a.pos, a.inc, a.intervals, a.ai, command,
-        angles, a.out,
+        a.load, a.intervals, a.tracker, command, angles, a.out,
     )  # fmt: skip
 
 

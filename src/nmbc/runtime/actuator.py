@@ -84,27 +84,22 @@ class SimulatedActuator:
         for k, (c, p) in enumerate(zip(controllers, plants, strict=True)):
             c._s = self._c_s[k : k + 1]
             p._x, p._pending, p._out = self._p_x[k], self._p_pending[k], self._p_out[k]
-        self._p_theta = np.zeros(n)  # the load's angle at the last tick, relative, rad
-        # Interpolation of the load between frames (rad, relative to the first frame).
-        self._q0 = np.zeros(n)
-        self._rel = np.zeros(n)
-        self._target = np.zeros(n)
-        self._pos = np.zeros(n)
-        self._inc = np.zeros(n)
+        # The load between frames (rad, relative to the first frame), one record per side,
+        # and where the interpolation stands.
+        self._load = np.zeros(n, dtype=rk.LOAD)
         self._intervals = np.zeros(N_INTERVALS)  # ticks between recent frames
-        self._ai = np.zeros(1, dtype=rk.LOAD_TRACKER)  # where the interpolation stands
+        self._tracker = np.zeros(1, dtype=rk.LOAD_TRACKER)
         self._out = np.zeros(n)
-        a = self._arrays()
-        self._args_head, self._args_tail = a[:11], a[11:]  # the kernel's state arguments
-        self._warm = [x.copy() for x in a]  # scratch twins for warm_up()
+        self._state = self._arrays()  # the kernel's state arguments
+        self._warm = tuple(x.copy() for x in self._state)  # scratch twins for warm_up()
         self._zeros = np.zeros(n)
         self.warm_up()  # compiles the kernel now
 
     def _arrays(self) -> tuple[np.ndarray, ...]:
         return (
             self._c_p, self._c_s, self._p_pp, self._p_ad, self._p_bd, self._p_cbar,
-            self._p_dbar, self._p_x, self._p_pending, self._p_out, self._p_theta,
-            self._q0, self._rel, self._target, self._pos, self._inc, self._intervals, self._ai,
+            self._p_dbar, self._p_x, self._p_pending, self._p_out, self._load, self._intervals,
+            self._tracker,
         )  # fmt: skip
 
     def step(self, command: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
@@ -112,18 +107,13 @@ class SimulatedActuator:
         torque (N·m) out (``dt`` is the plant's own period). Both are float64 arrays of one
         value per side (the loop's own buffers: no conversion here, it would cost more than
         the tick)."""
-        rk._actuator_tick(
-            *self._args_head, self.sample_rate, *self._args_tail, command, angles, self._out
-        )
+        rk._actuator_tick(*self._state, command, angles, self._out)
         return self._out
 
     def warm_up(self) -> None:
         """Step scratch twins at rest (touches :meth:`step`'s code; this one's state is
         untouched; see ``RealtimeLoop.warm_up``)."""
-        w = self._warm
-        rk._actuator_tick(
-            *w[:11], self.sample_rate, *w[11:], self._zeros, self._zeros, self._zeros.copy()
-        )
+        rk._actuator_tick(*self._warm, self._zeros, self._zeros, self._zeros.copy())
 
     @property
     def tick_spring_torque(self) -> np.ndarray:
@@ -133,13 +123,12 @@ class SimulatedActuator:
     @property
     def load_position(self) -> np.ndarray:
         """Per side, where the simulated ankle is, relative to the first frame, rad (a copy)."""
-        return self._pos.copy()
+        return self._load["pos"].copy()
 
     def compiled_parts(self) -> rk.Actuator:
         """The live state arrays for the compiled command path (it steps this memory: no
         write-back needed)."""
-        a = self._arrays()
-        return rk.Actuator(*a[:11], self.sample_rate, *a[11:], self._out)
+        return rk.Actuator(*self._arrays(), self._out)
 
 
 def build_actuator(
