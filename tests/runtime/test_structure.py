@@ -71,3 +71,54 @@ def test_run_command_is_a_thin_layer_over_session():
     assert "Session(" in text
     for assembly in ("RealtimeLoop(", "open_source(", "open_sink(", "RecordingWriter("):
         assert assembly not in text, assembly
+
+
+#: The most positional parameters a kernel of runtime/ or control/ takes: it is handed a few
+#: records (structured arrays, named tuples of arrays), not one scalar or array per field.
+MAX_KERNEL_PARAMS = 16
+
+
+def _kernel_params() -> dict[str, int]:
+    """Every ``@jit`` function of runtime/ and control/ → its number of parameters."""
+    out = {}
+    for p in _modules():
+        if p.parent.name == "virtual":
+            continue
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef) and any(
+                "jit" in ast.unparse(d) for d in node.decorator_list
+            ):
+                out[f"{p.parent.name}/{p.name}::{node.name}"] = len(node.args.args)
+    return out
+
+
+def test_kernels_take_a_few_records():
+    """Issue 18: ``command_loop`` took 46 positional arguments assembled by hand (the outlet
+    handles found by ``len(head)``), the safety check 18, the actuator tick 22; now the
+    compiled loop takes five (shared record views, assistance, actuator, model, io) and no
+    kernel more than :data:`MAX_KERNEL_PARAMS`."""
+    params = _kernel_params()
+    assert params["runtime/_command.py::command_loop"] == 5
+    assert params["runtime/_kernels.py::_check_chunk"] <= 7
+    many = {k: n for k, n in params.items() if n > MAX_KERNEL_PARAMS}
+    assert not many, many
+
+
+def test_the_compiled_paths_records_are_views_of_one_buffer():
+    """The kernel's barrier argument (a pointer into the buffer passed to clock_gettime) holds
+    for every part only if all of them are one allocation: each named view shares its memory,
+    and a field written through a view is in the buffer."""
+    import numpy as np
+
+    from nmbc.runtime import command_shared as shm
+
+    shared = shm.new_shared(rows=8, n_data=5, n_torques=3)
+    for name in ("settings", "state", "ring", "jobs", "job_data", "results", "result_torques"):
+        view = getattr(shared, name)
+        assert np.shares_memory(view, shared.buffer), name
+    st = shared.state[0]
+    st["seq"] = 7
+    st["est"][1] = 2.5
+    assert shared.state["seq"][0] == 7 and shared.state["est"][0, 1] == 2.5
+    assert shared.state["est_time"][0] == -np.inf  # no estimate yet
+    assert np.all(np.isnan(shared.ring["command"]))
