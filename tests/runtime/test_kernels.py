@@ -52,10 +52,10 @@ def test_check_chunk_matches_reference(kind, seed):
     while i < n:
         m = int(rng.integers(1, 9))  # chunks of any size
         xs, ts = x[i : i + m], t[i : i + m]
+        flags = np.zeros(len(ts), dtype=np.int64)
         rows = np.zeros(len(ts), K.ROW_CHECK)
         status = np.zeros((len(ts), k), dtype=np.int64)
-        K._check_chunk(np.ascontiguousarray(xs), ts, settings, state, channels, rows, status)
-        flags = rows["flags"]
+        K._check_chunk(np.ascontiguousarray(xs), ts, settings, state, channels, flags, rows, status)
         for j in range(len(ts)):
             f, missing, bad, st = ref.sample(float(ts[j]), [float(v) for v in xs[j]])
             assert flags[j] == f, (i + j, flags[j], f)

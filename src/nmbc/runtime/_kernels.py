@@ -73,10 +73,9 @@ CHANNEL = np.dtype(
     ],
     align=True,
 )
-#: What :func:`_check_chunk` finds on one row.
+#: What :func:`_check_chunk` finds on one row besides its flags.
 ROW_CHECK = np.dtype(
     [
-        ("flags", _I),  # RowCheck bits
         ("missing", _F),  # samples missing before the row
         ("bad", _I),  # the first non-finite channel (-1: none)
     ],
@@ -88,7 +87,7 @@ EPS = 1e-7
 
 
 @jit
-def _check_chunk(values, timestamps, settings, state, channels, rows, status):
+def _check_chunk(values, timestamps, settings, state, channels, flags, rows, status):
     """Check ``values`` ``(n, k)`` stamped ``timestamps`` ``(n,)``; returns the flagged rows.
 
     Parameters
@@ -99,10 +98,11 @@ def _check_chunk(values, timestamps, settings, state, channels, rows, status):
         ``(1,)`` :data:`CHECK_STATE`, carried between calls.
     channels
         ``(k,)`` :data:`CHANNEL`: per channel, the range (angles) and the carried values.
-    rows, status
-        Outputs per row: ``rows`` ``(n,)`` :data:`ROW_CHECK` (flag bits, samples missing
-        before the row, first non-finite channel); ``status[i, c]`` the channel bits
-        (``RowCheck.ANGLE``, ``SATURATED``, ``FLAT``).
+    flags, rows, status
+        Outputs per row: ``flags`` ``(n,)`` the :class:`RowCheck` bits (a plain int64 array:
+        the Python side tests it with one vectorised ``&``), ``rows`` ``(n,)``
+        :data:`ROW_CHECK` (samples missing before the row, first non-finite channel);
+        ``status[i, c]`` the channel bits (``RowCheck.ANGLE``, ``SATURATED``, ``FLAT``).
     """
     cfg = settings[0]
     st = state[0]
@@ -144,7 +144,7 @@ def _check_chunk(values, timestamps, settings, state, channels, rows, status):
         if bad >= 0:
             f |= RowCheck.NONFINITE
             row.bad = bad
-            row.flags = f
+            flags[i] = f
             n_flagged += 1
             continue
         if kind == StreamKind.ANGLES:
@@ -181,7 +181,7 @@ def _check_chunk(values, timestamps, settings, state, channels, rows, status):
         for c in range(k):
             channels[c].prev = values[i, c]
         st.has_prev = 1
-        row.flags = f
+        flags[i] = f
         if f:
             n_flagged += 1
     return n_flagged
@@ -227,8 +227,8 @@ def warm_up() -> None:
     state["last_time"] = np.nan
     channels = np.zeros(1, CHANNEL)
     channels[0] = (-1.0, 1.0, 0.0, 0.0, np.nan)
-    rows = np.zeros(1, ROW_CHECK)
-    _check_chunk(x, t, settings, state, channels, rows, np.zeros((1, 1), dtype=np.int64))
+    flags, rows = np.zeros(1, dtype=np.int64), np.zeros(1, ROW_CHECK)
+    _check_chunk(x, t, settings, state, channels, flags, rows, np.zeros((1, 1), dtype=np.int64))
     _check_excitations(x, t, 2.0, 0.02, np.full(1, np.nan), np.zeros((1, 1), dtype=np.int64))
 
 

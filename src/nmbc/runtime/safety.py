@@ -52,6 +52,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+# An int, not the enum member: ``array & IntEnum`` costs numpy several µs (a 1 kHz path).
+_NONFINITE = int(RowCheck.NONFINITE)
+
 
 @dataclass
 class _StreamState:
@@ -66,6 +69,7 @@ class _StreamState:
     settings: np.ndarray = field(default_factory=lambda: np.zeros(1, K.CHECK_SETTINGS))
     state: np.ndarray = field(default_factory=lambda: _check_state())
     channels: np.ndarray = field(default_factory=lambda: np.zeros(0, K.CHANNEL))
+    flags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     rows: np.ndarray = field(default_factory=lambda: np.zeros(0, K.ROW_CHECK))
     status: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
     n_active: int = 0  # channel conditions present now (angle range, saturation, flat)
@@ -76,12 +80,13 @@ class _StreamState:
     def last_time(self) -> float:
         return float(self.state["last_time"][0])
 
-    def buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.rows.shape[0] < n:
+    def buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.flags.shape[0] < n:
             size = max(n, 64)
+            self.flags = np.zeros(size, dtype=np.int64)
             self.rows = np.zeros(size, dtype=K.ROW_CHECK)
             self.status = np.zeros((size, len(self.channel_names)), dtype=np.int64)
-        return self.rows[:n], self.status[:n]
+        return self.flags[:n], self.rows[:n], self.status[:n]
 
 
 def _check_state() -> np.ndarray:
@@ -174,6 +179,7 @@ class SafetyMonitor:
                 st.settings.copy(),
                 st.state.copy(),
                 st.channels.copy(),
+                np.zeros(1, dtype=np.int64),
                 np.zeros(1, K.ROW_CHECK),
                 np.zeros((1, k), dtype=np.int64),
             )
@@ -273,19 +279,20 @@ class SafetyMonitor:
         st.n_samples += n
         if self._active:
             self._clear(FaultCause.SILENT, name)
-        rows, status = st.buffers(n)
+        flags, rows, status = st.buffers(n)
         n_flagged = K._check_chunk(
             np.ascontiguousarray(values, dtype=np.float64),
             np.ascontiguousarray(timestamps, dtype=np.float64),
             st.settings,
             st.state,
             st.channels,
+            flags,
             rows,
             status,
         )
         if n_flagged or st.n_active or self._active:
-            self._report(st, values, timestamps, rows, status, now)
-        return (rows["flags"] & RowCheck.NONFINITE) == 0
+            self._report(st, values, timestamps, flags, rows, status, now)
+        return (flags & _NONFINITE) == 0
 
     def _check_rate(self, st: _StreamState, n: int, now: float) -> None:
         """Samples by arrival over ``rate_window_s`` against the declared rate.
@@ -323,6 +330,7 @@ class SafetyMonitor:
         st: _StreamState,
         values: np.ndarray,
         timestamps: np.ndarray,
+        flags: np.ndarray,
         rows: np.ndarray,
         status: np.ndarray,
         now: float,
@@ -330,7 +338,6 @@ class SafetyMonitor:
         """Turn flagged rows into faults, in order, and clear conditions that ended."""
         cfg = self.config
         name = st.name
-        flags = rows["flags"]
         prev_t = math.nan
         for i in range(flags.shape[0]):
             f = int(flags[i])
@@ -413,7 +420,7 @@ class SafetyMonitor:
                             sample_time=t,
                         )
         # Channel conditions after the chunk: the last finite row tells which are present.
-        finite = np.flatnonzero((flags & RowCheck.NONFINITE) == 0)
+        finite = np.flatnonzero((flags & _NONFINITE) == 0)
         if finite.size == 0:
             return
         last = status[finite[-1]]
