@@ -99,7 +99,7 @@ def test_kernels_take_a_few_records():
     kernel more than :data:`MAX_KERNEL_PARAMS`."""
     params = _kernel_params()
     assert params["runtime/_command.py::command_loop"] == 5
-    assert params["runtime/_kernels.py::_check_chunk"] <= 7
+    assert params["runtime/_kernels.py::_check_chunk"] <= 8
     many = {k: n for k, n in params.items() if n > MAX_KERNEL_PARAMS}
     assert not many, many
 

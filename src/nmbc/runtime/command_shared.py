@@ -14,6 +14,7 @@ All of it lives in one buffer (:func:`new_shared`), each part a record-array vie
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = [
     "Io",
     "ModelParts",
     "Shared",
+    "fields",
     "new_shared",
 ]
 
@@ -190,3 +192,12 @@ def new_shared(rows: int, n_data: int, n_torques: int, n_jobs: int = _N_JOBS) ->
     for name in RING_ROW.names:
         ring[name] = math.nan
     return shared
+
+
+def fields(records: np.ndarray) -> SimpleNamespace:
+    """A view of each field of a record array, by name (``fields(shared.state).done[0]``).
+
+    For the Python side's hot loops: reading a field of a structured scalar (``state[0]
+    ["done"]``) costs numpy about 1 µs, an element of a field's view about 0.2 µs.
+    """
+    return SimpleNamespace(**{name: records[name] for name in records.dtype.names})

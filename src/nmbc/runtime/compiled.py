@@ -18,6 +18,7 @@ import os
 import platform
 import threading
 import time
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -48,53 +49,53 @@ class ModelQueue:
 
     def __init__(self, loop: RealtimeLoop, shared: shm.Shared):
         self.loop = loop
-        self.state = shared.state
-        self.jobs, self.job_data = shared.jobs, shared.job_data
-        self.results, self.result_torques = shared.results, shared.result_torques
+        self.state = shm.fields(shared.state)
+        self.jobs, self.job_data = shm.fields(shared.jobs), shared.job_data
+        self.results, self.result_torques = shm.fields(shared.results), shared.result_torques
+        self.n_jobs = shared.jobs.shape[0]
         self.read = 0
         self.frames_dropped = 0
 
     def drained(self) -> bool:
         """Whether every queued frame has been estimated and its result read back."""
         st = self.state
-        return int(st["job_done"][0]) == int(st["job_write"][0]) == self.read
+        return int(st.job_done[0]) == int(st.job_write[0]) == self.read
 
     def put(self, dt: float, t_sample: float, newest_input: float) -> None:
         """Hand the frame in the loop's model inputs to the command thread."""
         loop, st = self.loop, self.state
-        w = int(st["job_write"][0])
-        n_jobs = self.jobs.shape[0]
-        if w - self.read >= n_jobs:
+        w = int(st.job_write[0])
+        if w - self.read >= self.n_jobs:
             # n_jobs frames wait for the command thread or for their results to be read
             # (slots are reused only then): it is stalled, so this frame is lost (counted; the
             # estimate ages, and the assistance's input-age check zeroes the command).
             self.frames_dropped += 1
             return
-        slot = w % n_jobs
-        job = self.jobs[slot : slot + 1]
-        job["t_sample"], job["dt"], job["newest"] = t_sample, dt, newest_input
+        slot = w % self.n_jobs
+        jobs = self.jobs
+        jobs.t_sample[slot], jobs.dt[slot], jobs.newest[slot] = t_sample, dt, newest_input
         exc, ang = loop._exc_for_model, loop._ang_for_model
         n_ch = exc.shape[0]
         data = self.job_data[slot]
         data[:n_ch] = exc
         data[n_ch : n_ch + ang.shape[0]] = ang
-        st["job_write"] = w + 1  # after the row: x86-64 keeps the stores in order
+        st.job_write[0] = w + 1  # after the row: x86-64 keeps the stores in order
 
     def collect(self) -> None:
         """The estimates the command thread made since the last call → statistics, the safety
         monitor's check (which records a fault the kernel's gate has already acted on), the
         biological outlet and the recording."""
         loop = self.loop
-        done = int(self.state["job_done"][0])
+        done = int(self.state.job_done[0])
         nd = len(loop.model.dof_names)
-        n_jobs = self.results.shape[0]
+        res = self.results
         for r in range(self.read, done):
-            res = self.results[r % n_jobs]
-            loop.model_stats.add(float(res["wall"]))
-            loop.model_cpu_stats.add(float(res["cpu"]))
-            torques = self.result_torques[r % n_jobs, :nd].copy()
+            j = r % self.n_jobs
+            loop.model_stats.add(float(res.wall[j]))
+            loop.model_cpu_stats.add(float(res.cpu[j]))
+            torques = self.result_torques[j, :nd].copy()
             loop.use_estimate(
-                torques, float(res["t_sample"]), float(res["done"]), float(res["newest"])
+                torques, float(res.t_sample[j]), float(res.done[j]), float(res.newest[j])
             )
         self.read = done
 
@@ -219,58 +220,57 @@ class CompiledCommandPath:
         return parts() if callable(parts) else None
 
     # -------------------------------------------------------------- the run
-    def _publish_estimate(self, st: np.void) -> None:
+    def _publish_estimate(self, st: SimpleNamespace) -> None:
         loop = self.loop
         n = len(loop.dof_names)
-        st["seq"] += 1  # odd: the kernel waits
+        st.seq[0] += 1  # odd: the kernel waits
         if loop.model_queue is None:  # else the kernel makes and publishes the estimates
-            st["est"][:n] = loop._biological
-            st["est_time"] = loop._estimate_input_time
-            st["have_est"] = 1 if loop._have_estimate else 0
+            st.est[0, :n] = loop._biological
+            st.est_time[0] = loop._estimate_input_time
+            st.have_est[0] = 1 if loop._have_estimate else 0
         frames = loop.frames
         if loop.actuator is not None and frames.latest_angle_ts > -math.inf:
-            st["ang"][:n] = frames.latest_angles[loop._act_ang_idx]
-            st["have_ang"] = 1
-        st["seq"] += 1
+            st.ang[0, :n] = frames.latest_angles[loop._act_ang_idx]
+            st.have_ang[0] = 1
+        st.seq[0] += 1
 
-    def _drain(self, ring: np.ndarray, st: np.void, read: int, n: int) -> int:
+    def _drain(self, ring: SimpleNamespace, st: SimpleNamespace, read: int, n: int) -> int:
         """Rows the kernel wrote since ``read`` → statistics and recording; returns the new
         read position."""
         loop = self.loop
-        head = int(st["head"])
-        rows = ring.shape[0]
+        head = int(st.head[0])
+        rows = ring.time.shape[0]
         if head - read > rows:
             log.error("command ring overrun: %d tick rows lost", head - read - rows)
             read = head - rows
         rec_cmd = loop.recorded.get("command")
         rec_act = loop.recorded.get("actuator")
         for k in range(read, head):
-            row = ring[k % rows]
-            t_pub = float(row["time"])
-            loop.tick_stats.add(float(row["tick"]))
-            loop.wake_stats.add(max(float(row["wake"]), 0.0))
-            t_in = float(row["latency_input"])
+            j = k % rows
+            t_pub = float(ring.time[j])
+            loop.tick_stats.add(float(ring.tick[j]))
+            loop.wake_stats.add(max(float(ring.wake[j]), 0.0))
+            t_in = float(ring.latency_input[j])
             if t_in == t_in:
                 loop.latency_stats.add(max(t_pub - t_in, 0.0))
             if rec_cmd is not None:
-                rec_cmd.append(t_pub, t_pub, row["command"][:n])
-            act = row["actuator"]
-            if rec_act is not None and act[0] == act[0]:
-                rec_act.append(t_pub, t_pub, act[:n])
+                rec_cmd.append(t_pub, t_pub, ring.command[j, :n])
+            if rec_act is not None and ring.actuator[j, 0] == ring.actuator[j, 0]:
+                rec_act.append(t_pub, t_pub, ring.actuator[j, :n])
         return head
 
-    def _counts(self, sched: TickSchedule, st: np.void) -> None:
-        sched.ticks, sched.missed = int(st["ticks"]), int(st["missed"])
-        sched.skipped = int(st["skipped"])
+    def _counts(self, sched: TickSchedule, st: SimpleNamespace) -> None:
+        sched.ticks, sched.missed = int(st.ticks[0]), int(st.missed[0])
+        sched.skipped = int(st.skipped[0])
 
     def run(self, duration: float | None, *, close: bool) -> LoopReport:
         """:meth:`RealtimeLoop.run` on this path (see :class:`~nmbc.runtime.LoopConfig`)."""
         loop = self.loop
         setup = self._setup()
         shared, n = setup["shared"], setup["n"]
-        # A structured scalar of a record array is a view: each read of a field reads the
-        # shared memory (the kernel's writes), each write goes to it.
-        st, ring = shared.state[0], shared.ring
+        # Views of the fields: each read reads the shared memory (the kernel's writes), each
+        # write goes to it.
+        st, ring = shm.fields(shared.state), shm.fields(shared.ring)
         clock, cfg = loop.clock, loop.config
         prepare = getattr(clock, "prepare", None)
         if callable(prepare):
@@ -295,7 +295,7 @@ class CompiledCommandPath:
                 cmdk.command_loop(*setup["args"])
             except BaseException as err:  # pragma: no cover - reported below
                 errors.append(err)
-                st["done"] = 1
+                st.done[0] = 1
 
         fault_reported = False
         stop_flagged = False
@@ -309,9 +309,9 @@ class CompiledCommandPath:
                 if prio is not None:  # the inputs one priority below the command
                     with contextlib.suppress(PermissionError, OSError):
                         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, prio - 1)))
-                while st["running"] == 0 and st["done"] == 0:
+                while st.running[0] == 0 and st.done[0] == 0:
                     time.sleep(1e-4)
-                start = float(st["start"]) if st["start"] > 0 else clock.now()
+                start = float(st.start[0]) if st.start[0] > 0 else clock.now()
                 if loop.recorder is not None:
                     loop.recorder.event("start", start, rate_hz=cfg.rate_hz, command="compiled")
                 armed = False
@@ -324,14 +324,14 @@ class CompiledCommandPath:
                 next_kick = start
                 last_updates = -1
                 last_angle_ts = -math.inf
-                while st["done"] == 0:
+                while st.done[0] == 0:
                     now = clock.now()
                     if not armed:
                         armed = runner.arm_when_ready(loop, now, start)
                     if duration is not None and now - start >= duration:
                         loop.request_stop("duration")
                     if loop._stop_requested is not None and not stop_flagged:
-                        st["stop"] = 1
+                        st.stop[0] = 1
                         stop_flagged = True
                         log.info("stopping (%s): ramping the command to zero", loop._stop_requested)
                     if queue is not None:
@@ -344,14 +344,14 @@ class CompiledCommandPath:
                     if loop._reset_requested:
                         loop._reset_requested = False
                         if loop.do_reset(now):
-                            st["reset"] = 1  # the kernel clears the assistance's state
+                            st.reset[0] = 1  # the kernel clears the assistance's state
                             fault_reported = False
                     if not stop_flagged:
                         loop.safety.watchdog(now)
                     # While a reset waits for the kernel, the fault field still holds the fault it
                     # clears: read now, it would re-latch the command at the reset's time.
                     # The kernel clears the fault before the reset flag (x86-64 keeps that order).
-                    code = int(st["fault"]) if st["reset"] == 0 else 0
+                    code = int(st.fault[0]) if st.reset[0] == 0 else 0
                     if code and not fault_reported:
                         side, kind = divmod(code, 16)
                         loop.safety.trip(
@@ -361,8 +361,8 @@ class CompiledCommandPath:
                             f"{loop.dof_names[side]}: {AssistanceFault(kind).name}",
                         )
                         fault_reported = True
-                    if loop.safety.tripped and st["reset"] == 0:
-                        st["tripped"] = 1
+                    if loop.safety.tripped and st.reset[0] == 0:
+                        st.tripped[0] = 1
                     read = self._drain(ring, st, read, n)
                     if recorder is not None and now >= next_kick:
                         # As in the Python path: the writer takes the GIL now, between two
@@ -385,25 +385,25 @@ class CompiledCommandPath:
                         spin_until(inputs.deadline)
                     elif rest > 0.0:
                         time.sleep(rest)
-                    if not thread.is_alive() and st["done"] == 0:  # pragma: no cover
+                    if not thread.is_alive() and st.done[0] == 0:  # pragma: no cover
                         break
                 thread.join(timeout=2.0)
                 read = self._drain(ring, st, read, n)
                 if queue is not None:
                     queue.collect()
-                    if setup["model_write_back"] is not None and st["done"] != 0:
-                        setup["model_write_back"](float(st["model_time"]))
+                    if setup["model_write_back"] is not None and st.done[0] != 0:
+                        setup["model_write_back"](float(st.model_time[0]))
                 if prio is not None:
                     with contextlib.suppress(PermissionError, OSError):
                         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-                end = float(st["end"]) if st["end"] > 0 else clock.now()
+                end = float(st.end[0]) if st.end[0] > 0 else clock.now()
                 self._counts(sched, st)
                 loop.guard.set_command(setup["cmd"])
                 for write_back in setup["write_back"]:
                     write_back()
                 loop.status = runner.status_now(loop, end, start)
         except BaseException:
-            st["stop"] = 1
+            st.stop[0] = 1
             if close:
                 loop.close()
                 if loop.recorder is not None:
@@ -420,8 +420,8 @@ class CompiledCommandPath:
             "command_path": "compiled",
             "model_thread": "command" if setup["has_model"] else "inputs",
             "model_frames_dropped": 0 if queue is None else queue.frames_dropped,
-            "lsl_push_errors": int(st["push_errors"]),
+            "lsl_push_errors": int(st.push_errors[0]),
             "model_compute_cpu": loop.model_cpu_stats.summary().to_dict(1e6, "us"),
         }
-        ramp_down = float(st["ramp_down"])
+        ramp_down = float(st.ramp_down[0])
         return runner.finish(loop, start, end, ramp_down, discarded, extra, close_at_end=close)
