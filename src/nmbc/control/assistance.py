@@ -156,16 +156,21 @@ class Assistance:
         self.coordinate = coordinate
         self._p = params.packed()
         self._s = np.zeros(1, dtype=kern.ASSISTANCE_STATE)
+        self._fault_logged = False
 
     # -- one tick ------------------------------------------------------------------------------
     def step(self, torque: float, age: float = 0.0) -> float:
         """Command (N·m) for an estimated biological torque (N·m, OpenSim sign) ``age`` s old."""
-        before = self._s["fault"][0]
         cmd = kern._assistance_one(self._p, self._s, float(torque), float(age))
-        if before == 0 and self._s["fault"][0] != 0:
-            log.warning(
-                "%s: assistance fault %s, command latched to 0", self.coordinate, self.fault.name
-            )
+        # A fault makes the command 0: only then is the state's fault field worth reading
+        # (a field of a record array costs numpy a few hundred ns, as much as the kernel).
+        if cmd == 0.0:
+            fault = self.fault
+            if fault != AssistanceFault.NONE and not self._fault_logged:
+                log.warning(
+                    "%s: assistance fault %s, command latched to 0", self.coordinate, fault.name
+                )
+            self._fault_logged = fault != AssistanceFault.NONE
         return float(cmd)
 
     def run(self, torques: np.ndarray, ages: np.ndarray | None = None) -> np.ndarray:
@@ -185,10 +190,12 @@ class Assistance:
             log.warning("%s: assistance tripped %s", self.coordinate, reason)
             self._s["fault"] = AssistanceFault.EXTERNAL
         self._s["cmd"] = 0.0
+        self._fault_logged = True  # logged here, not again as a fault of the step
 
     def reset(self) -> None:
         """Clear a latched fault; the command restarts from 0 through the rate limit."""
         self._s[:] = np.zeros(1, dtype=self._s.dtype)
+        self._fault_logged = False
 
     def set_support_ratio(self, ratio: float) -> None:
         """Change the support ratio (0..1); the command follows through the rate limit."""

@@ -246,6 +246,7 @@ class TorqueController:
         self.design = design
         self._p = design.packed()
         self._s = new_controller_state()
+        self._fault_logged = False
 
     def step(self, reference: float, measured_spring_torque: float) -> float:
         """Motor torque command (N·m) for a torque reference and the measured spring torque.
@@ -253,11 +254,15 @@ class TorqueController:
         A NaN or infinite input latches a fault: the command is 0 (motor torque off) until
         :meth:`reset`.
         """
-        before = self._s["fault"][0]
         r, y = float(reference), float(measured_spring_torque)
         tau = kern._controller_one(self._p, self._s, r, y)
-        if before == 0 and self._s["fault"][0] != 0:
-            log.warning("torque controller fault %d: motor command latched to 0", self.fault)
+        # A fault makes the command 0: only then is the state's fault field worth reading
+        # (a field of a record array costs numpy a few hundred ns, as much as the kernel).
+        if tau == 0.0:
+            fault = self.fault
+            if fault != 0 and not self._fault_logged:
+                log.warning("torque controller fault %d: motor command latched to 0", fault)
+            self._fault_logged = fault != 0
         return float(tau)
 
     def run(self, references: np.ndarray, measured: np.ndarray) -> np.ndarray:
@@ -273,6 +278,7 @@ class TorqueController:
     def reset(self) -> None:
         """Clear the state and any latched fault; the next tick starts at rest."""
         self._s[:] = new_controller_state()
+        self._fault_logged = False
 
     @property
     def fault(self) -> int:
