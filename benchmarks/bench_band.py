@@ -11,8 +11,9 @@ per member, on a 2-worker Dask LocalCluster. Every frame of the test window is c
 spike or heel-strike rule: the band must hold where the torque is hard too).
 
 Also (first, needs no shared data): the streaming step of an 8-member ensemble of the 14-MTU
-generic subject (``nmbc.model.band_stepper.EnsembleStepper``: every member's compiled step and the
-band), p50/p99 per frame; target p99 ≤ 100 µs.
+generic subject (``nmbc.model.band_stepper.EnsembleStepper.step``: every member and the band in
+one compiled call), p50/p99 per frame; target p99 ≤ 100 µs. Then the same frames member by
+member from Python (``step_each``, the path before the compiled call), for comparison.
 
 Run ``python benchmarks/bench_band.py [--members 8] [--budget N] [--tendon T] [--no-cross]
 [--stepper-only]``.
@@ -61,25 +62,30 @@ def bench_stepper(n_members: int = 8, frames: int = 3000) -> None:
     pred = rng.uniform(-80, 10, 2000)
     res = {d: fit_residual(pred, rng.normal(0, 5, 2000)) for d in g.data.dofs}
     ens = ensemble_subject(members, seeds=list(range(n_members)), residual=res)
-    st = EnsembleStepper(ens, min_dt=0.01)
-    n_c, n_ch = len(st.coordinate_names), len(st.channel_names)
-    t = np.arange(frames) / 100.0
-    ph = 2 * np.pi * t / 1.1
-    q = np.radians(5 + 12 * np.sin(ph))[:, None] * np.ones(n_c)
-    env = (0.05 + 0.4 * np.clip(np.sin(ph), 0, None) ** 2)[:, None] * np.ones(n_ch)
-    for i in range(200):
-        st.step(env[i], q[i], 0.01)
-    times = np.empty(frames - 200)
-    for k, i in enumerate(range(200, frames)):
-        t0 = time.perf_counter()
-        st.step(env[i], q[i], 0.01)
-        times[k] = time.perf_counter() - t0
-    p50, p99 = np.percentile(times, [50, 99]) * 1e6
-    print(
-        f"streaming ensemble step: {n_members} members x {len(st.steppers[0].model.muscle_names)}"
-        f" MTUs, {len(st.dof_names)} DOFs, {st.steppers[0].model.options.tendon} tendon: "
-        f"p50 {p50:.1f} us, p99 {p99:.1f} us per frame (target p99 <= 100 us); {load()}"
-    )
+    n_mtu = len(generic_subject().muscle_names)
+    for path in ("step", "step_each"):  # the one compiled call, then member by member (before)
+        st = EnsembleStepper(ens, min_dt=0.01)
+        step = getattr(st, path)
+        n_c, n_ch = len(st.coordinate_names), len(st.channel_names)
+        t = np.arange(frames) / 100.0
+        ph = 2 * np.pi * t / 1.1
+        q = np.radians(5 + 12 * np.sin(ph))[:, None] * np.ones(n_c)
+        env = (0.05 + 0.4 * np.clip(np.sin(ph), 0, None) ** 2)[:, None] * np.ones(n_ch)
+        for i in range(200):
+            step(env[i], q[i], 0.01)
+        times = np.empty(frames - 200)
+        for k, i in enumerate(range(200, frames)):
+            t0 = time.perf_counter()
+            step(env[i], q[i], 0.01)
+            times[k] = time.perf_counter() - t0
+        p50, p99 = np.percentile(times, [50, 99]) * 1e6
+        what = "one compiled call" if path == "step" else "member by member from Python"
+        print(
+            f"streaming ensemble step ({what}, EnsembleStepper.{path}): {n_members} members x "
+            f"{n_mtu} MTUs, {len(st.dof_names)} DOFs, {st.steppers[0].model.options.tendon} "
+            f"tendon: p50 {p50:.1f} us, p99 {p99:.1f} us per frame (target p99 <= 100 us); "
+            f"{load()}"
+        )
 
 
 def main() -> int:

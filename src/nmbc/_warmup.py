@@ -8,10 +8,11 @@ signatures they use:
 
 * ``"estimate"``: :meth:`EmgDrivenModel.estimate` (``nmbc estimate``, ``evaluate``; the tendon,
   the mode and the stiffness output are run-time options of the same kernels);
-* ``"run"``: the model's stepper, the raw-EMG stage, the safety checks, the assistance, the
-  simulated actuator (``control`` extra) and the compiled 1 kHz command loop with the model in
-  it, built as ``nmbc run`` builds them (a :class:`~nmbc.runtime.loop.RealtimeLoop` on idle
-  sources: it compiles its command path when it is made);
+* ``"run"``: the model's stepper (and an ensemble's one-call frame), the raw-EMG stage, the
+  safety checks, the assistance, the simulated actuator (``control`` extra) and the compiled
+  1 kHz command loop with the model in it, built as ``nmbc run`` builds them (a
+  :class:`~nmbc.runtime.loop.RealtimeLoop` on idle sources: it compiles its command path when
+  it is made);
 * ``"calibrate"``: the calibration objective's kernels (a two-evaluation calibration).
 """
 
@@ -237,6 +238,11 @@ def _run(subject: Any, report: WarmupReport) -> None:
     from nmbc.runtime.loop import LoopConfig, RealtimeLoop
 
     model = stages.build_model(subject)  # the stepper; compiles its frame (try_step)
+    if getattr(subject, "n_members", 1) == 1:
+        from nmbc.model.subject import ensemble_subject
+
+        # nmbc run with an ensemble subject: every member in one compiled frame (its warm-up).
+        stages.build_model(ensemble_subject([subject, subject], seeds=[0, 1]))
     rate = 1000.0
     dofs = tuple(d for d in model.dof_names if d.startswith("ankle_angle")) or model.dof_names[:1]
     assistance = stages.build_assistance(

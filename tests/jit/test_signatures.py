@@ -47,6 +47,7 @@ def test_every_kernel_the_commands_use_has_one_signature(tmp_path):
         "nmbc.geometry._kernels._evaluate_frames",
         "nmbc.muscle._kernels._estimate_muscles",
         "nmbc.model._kernels._frame",
+        "nmbc.model._kernels._ensemble_frame",
         "nmbc.emg._kernels._chain_block",
         "nmbc.control._kernels._closed_loop_tick",
         "nmbc.runtime._kernels._check_chunk",

@@ -9,13 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model.walking import generic_ensemble, leg_walking
+from model.walking import _member, generic_ensemble, leg_walking
 from nmbc.control.band_rule import BandRule, band_scale
 from nmbc.errors import ConfigError
 from nmbc.io.trial import Signals, Trial
-from nmbc.model.band import estimate_band
+from nmbc.model.band import estimate_band, fit_residual
 from nmbc.model.band_stepper import EnsembleStepper
-from nmbc.model.subject import Subject
+from nmbc.model.subject import Subject, ensemble_subject
+from nmbc.virtual.person import generic_subject
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +62,69 @@ def test_a_nan_member_makes_the_frame_nan_not_a_narrower_band(ensemble) -> None:
     n_c, n_ch = len(stepper.coordinate_names), len(stepper.channel_names)
     f = stepper.step(np.full(n_ch, np.nan), np.zeros(n_c), 0.01)
     assert not np.any(np.isfinite(f.mean))
+
+
+def test_compiled_frame_is_eight_separate_steppers_frame_for_frame_also_after_a_nan() -> None:
+    """One compiled call for 8 members (delays 0-70 ms: histories of different lengths, so
+    the members' buffers differ in size) = 8 separate ModelSteppers stepped one by one, and the
+    band = the Python/numpy band of those torques, through a frame of NaN excitations and the
+    frames after it."""
+    from nmbc.model.emgdriven import EmgDrivenModel
+
+    g = generic_subject()
+    members = [_member(g, 0.8 + 0.06 * i, 0.01 * i) for i in range(8)]
+    rng = np.random.default_rng(5)
+    pred = rng.uniform(-80.0, 10.0, 2000)
+    res = {"ankle_angle_r": fit_residual(pred, rng.normal(2.0 + 0.05 * pred, 4.0))}
+    ens = ensemble_subject(members, seeds=list(range(8)), method="test", residual=res)
+    stepper = EnsembleStepper(ens, min_dt=0.01)
+    assert stepper.compiled and stepper.n_members == 8
+    assert len({s.buffer_sizes for s in stepper.steppers}) > 1  # the offsets are exercised
+    geometry = stepper.steppers[0].model.geometry
+    alone = [EmgDrivenModel(m, geometry=geometry).stepper(min_dt=0.01) for m in members]
+    twin = EnsembleStepper(ens, min_dt=0.01)  # its Python path, for the band
+    trial = _walking(members[0], n=160)
+    q = trial.angles.select(stepper.coordinate_names)
+    env = trial.emg.select(stepper.channel_names)
+    env[60] = np.nan  # a non-finite frame: every member NaN, then the state must recover
+    for i in range(trial.n_frames):
+        f = stepper.step(env[i], q[i], 0.01)
+        each = np.array([s.step(env[i], q[i], 0.01) for s in alone])
+        ref = twin.step_each(env[i], q[i], 0.01)
+        if i == 60:
+            assert not np.any(np.isfinite(f.mean)) and not np.any(np.isfinite(f.lower))
+            continue
+        np.testing.assert_allclose(f.members, each, rtol=1e-12, atol=0, err_msg=f"frame {i}")
+        for what in ("mean", "lower", "upper"):
+            np.testing.assert_allclose(getattr(f, what), getattr(ref, what), rtol=1e-12,
+                                       atol=1e-12, err_msg=f"{what}, frame {i}")  # fmt: skip
+    assert np.all(np.isfinite(f.mean))
+    assert stepper.time == pytest.approx(alone[0].time)
+    assert all(s.time == pytest.approx(1.6) for s in stepper.steppers)
+
+
+def test_member_steppers_keep_working_on_their_slice_of_the_shared_buffers(ensemble) -> None:
+    """try_step/commit of one member after compiled frames: the same as a lone stepper fed the
+    same frames (the member's views are views into the ensemble's arrays)."""
+    from nmbc.model.emgdriven import EmgDrivenModel
+
+    stepper = EnsembleStepper(ensemble, min_dt=0.01)
+    member = ensemble.members()[1]
+    alone = EmgDrivenModel(member, geometry=stepper.steppers[0].model.geometry).stepper(0.01)
+    trial = _walking(ensemble, n=40)
+    q = trial.angles.select(stepper.coordinate_names)
+    env = trial.emg.select(stepper.channel_names)
+    for i in range(30):
+        stepper.step(env[i], q[i], 0.01)
+        alone.step(env[i], q[i], 0.01)
+    s = stepper.steppers[1]
+    assert np.shares_memory(s._S, stepper._fb)
+    for i in range(30, 40):
+        a, b = s.try_step(env[i], q[i], 0.01), alone.try_step(env[i], q[i], 0.01)
+        np.testing.assert_array_equal(a.torques, b.torques)
+        s.commit()
+        alone.commit()
+    assert s.time == pytest.approx(alone.time)
 
 
 def test_scale_is_the_bound_nearest_zero_over_the_estimate() -> None:

@@ -854,22 +854,21 @@ class ModelStepper:
         )  # fmt: skip
         n_f = sum(int(np.prod(shape)) for _, shape in fblocks)
         n_i = kern.N_HEADER + sum(int(np.prod(shape)) for _, shape in iblocks)
-        self._F = np.zeros(n_f)
-        self._I = np.zeros(n_i, dtype=np.int64)
-        views: dict[int, np.ndarray] = {}
         off = 0
         for key, shape in fblocks:
-            size_b = int(np.prod(shape))
             header[key] = off
-            views[key] = self._F[off : off + size_b].reshape(shape)
-            off += size_b
+            off += int(np.prod(shape))
         off = kern.N_HEADER
         for key, shape in iblocks:
-            size_b = int(np.prod(shape))
             header[key] = off
-            views[key] = self._I[off : off + size_b].reshape(shape)
-            off += size_b
-        self._I[: kern.N_HEADER] = header
+            off += int(np.prod(shape))
+        self._blocks = (*fblocks, *iblocks)
+        self._float_keys = frozenset(key for key, _ in fblocks)
+        F = np.zeros(n_f)
+        I = np.zeros(n_i, dtype=np.int64)  # noqa: E741 - the packed int buffer, as in _kernels
+        I[: kern.N_HEADER] = header
+        self._bind(F, I)
+        views = self._views
         views[kern.H_F_INVMVC][:] = inv_in
         views[kern.H_F_W][:] = W_in
         views[kern.H_F_P][:] = self._P
@@ -882,22 +881,9 @@ class ModelStepper:
         views[kern.H_I_DOF][:] = model._dof_coord
         views[kern.H_I_MASK][:] = model.subject.dof_mask()
         views[kern.H_I_CLIP][0] = clip
-        self._views = views
-        self._floor = views[kern.H_F_FLOOR]
         self._floor_on = emg.floor_rise is not None
         self._floor[0] = np.nan  # no committed frame yet: the first one starts the floor
         self._floor[2] = 0.0 if emg.floor_rise is None else float(emg.floor_rise)
-        self._S = views[kern.H_F_S]
-        self._S_new = views[kern.H_F_SNEW]
-        self._ring = views[kern.H_I_RING]
-        self._hist_u = views[kern.H_F_HU]
-        self._hist_t = views[kern.H_F_HT]
-        self._tr_t = views[kern.H_F_TRT]
-        self._tr_l = views[kern.H_F_TRL]
-        self._out = views[kern.H_F_OUT]
-        self._torque = views[kern.H_F_TQ]
-        self._L = views[kern.H_F_L]
-        self._R = views[kern.H_F_R]
         self._pose = _PoseGeometry(geo, n_c)
         self._oor = np.zeros(n_geo, dtype=np.bool_)
         self._fused = None
@@ -914,6 +900,58 @@ class ModelStepper:
         self._time = 0.0
         self._pending: float | None = None
         self.n_out_of_range = 0
+
+    def _bind(self, F: np.ndarray, I: np.ndarray) -> None:  # noqa: E741
+        """Make ``F``/``I`` this stepper's packed buffers and every block attribute a view on
+        them (the layout is the header at the start of ``I``)."""
+        self._F, self._I = F, I
+        views: dict[int, np.ndarray] = {}
+        for key, shape in self._blocks:
+            buf = F if key in self._float_keys else I
+            o = int(I[key])
+            views[key] = buf[o : o + int(np.prod(shape))].reshape(shape)
+        self._views = views
+        self._floor = views[kern.H_F_FLOOR]
+        self._S = views[kern.H_F_S]
+        self._S_new = views[kern.H_F_SNEW]
+        self._ring = views[kern.H_I_RING]
+        self._hist_u = views[kern.H_F_HU]
+        self._hist_t = views[kern.H_F_HT]
+        self._tr_t = views[kern.H_F_TRT]
+        self._tr_l = views[kern.H_F_TRL]
+        self._out = views[kern.H_F_OUT]
+        self._torque = views[kern.H_F_TQ]
+        self._L = views[kern.H_F_L]
+        self._R = views[kern.H_F_R]
+
+    @property
+    def buffer_sizes(self) -> tuple[int, int]:
+        """Lengths of the packed float and int buffers (see :meth:`move_buffers`)."""
+        return self._F.shape[0], self._I.shape[0]
+
+    def move_buffers(self, floats: np.ndarray, ints: np.ndarray) -> None:
+        """Keep the packed state in ``floats``/``ints`` from now on (its contents copied there).
+
+        For steppers stepped together by one compiled call (:class:`~nmbc.model.band_stepper.
+        EnsembleStepper` puts every member's buffers back to back in two arrays and passes
+        slices of them here). Both must be contiguous 1-D views of :attr:`buffer_sizes`
+        (float64 and int64); every method keeps working on them. The block offsets in the
+        header are relative to the buffers' start, so they do not change.
+        """
+        n_f, n_i = self.buffer_sizes
+        ok = (
+            floats.shape == (n_f,) and ints.shape == (n_i,)
+            and floats.dtype == np.float64 and ints.dtype == np.int64
+            and floats.flags.c_contiguous and ints.flags.c_contiguous
+        )  # fmt: skip
+        if not ok:
+            raise ConfigError(
+                f"move_buffers needs contiguous float64 ({n_f},) and int64 ({n_i},) arrays, got "
+                f"{floats.dtype} {floats.shape} and {ints.dtype} {ints.shape}"
+            )
+        floats[:] = self._F
+        ints[:] = self._I
+        self._bind(floats, ints)
 
     @property
     def time(self) -> float:

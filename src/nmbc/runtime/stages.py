@@ -250,8 +250,7 @@ def build_model(subject: Any) -> Any:
                 Signals(names, np.zeros((1, len(names))), "the neutral pose")
             )
         ens = EnsembleStepper(subject)
-        for st in ens.steppers:
-            st.try_step(np.zeros(len(st.channel_names)), np.zeros(len(st.coordinate_names)), 0.01)
+        ens.warm_up()  # compiles (or loads) the one-call ensemble frame; the state untouched
         return EnsembleTorqueModel(ens)
     stepper = model.stepper()
     stepper.try_step(
