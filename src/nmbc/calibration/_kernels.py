@@ -60,17 +60,18 @@ def _length_penalty(lnorm, low, high, weight, exponent, form):
 
 
 @jit
-def _chunk_table(muscles, offsets, chunk):
+def _chunk_table(muscles, segments, chunk):
     """Jobs of the muscle-tendon pass: ``(k, start, end)`` rows, ``k`` indexing ``muscles``.
 
-    ``chunk <= 0`` gives one job per (muscle, trial); otherwise each trial is cut into pieces of
-    at most ``chunk`` frames.
+    ``segments`` ``(n, 2)`` are the ``[start, stop)`` frame ranges simulated (the trials, or
+    the pieces of them a caller asked for). ``chunk <= 0`` gives one job per (muscle,
+    segment); otherwise each segment is cut into pieces of at most ``chunk`` frames.
     """
-    n_t = offsets.shape[0] - 1
+    n_s = segments.shape[0]
     count = 0
     for _k in range(muscles.shape[0]):
-        for t in range(n_t):
-            n = offsets[t + 1] - offsets[t]
+        for t in range(n_s):
+            n = segments[t, 1] - segments[t, 0]
             if chunk <= 0 or n <= chunk:
                 count += 1
             else:
@@ -78,9 +79,9 @@ def _chunk_table(muscles, offsets, chunk):
     table = np.empty((count, 3), dtype=np.int64)
     j = 0
     for k in range(muscles.shape[0]):
-        for t in range(n_t):
-            s = offsets[t]
-            e = offsets[t + 1]
+        for t in range(n_s):
+            s = segments[t, 0]
+            e = segments[t, 1]
             step = e - s if (chunk <= 0 or e - s <= chunk) else chunk
             if step <= 0:
                 step = 1
@@ -98,8 +99,8 @@ def _chunk_table(muscles, offsets, chunk):
 
 
 @jit(parallel=True)
-def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, wtab, chunk,
-                     pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form,
+def _compute_muscles(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx, cf, sz, wtab,
+                     chunk, pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form,
                      act, force, lnorm, pen_out, fail_out, keep_act=0):  # fmt: skip
     """Forces of the muscles ``muscles`` over all trials with parameters ``P``.
 
@@ -109,6 +110,11 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
         ``(K,)`` muscle indices (columns of ``P``, rows of ``exc``/``lmt``).
     time, exc, lmt, offsets
         Concatenated trials: ``(N,)`` s, ``(M, N)`` excitations, ``(M, N)`` m.
+    segments
+        ``(S, 2)`` ``[start, stop)`` frame ranges whose muscle-tendon units are simulated, each
+        inside one trial, in order: the trials themselves, or pieces of them (the fibre state
+        restarts at each piece's first frame; frames outside every piece are not computed and
+        keep what ``force``/``lnorm`` held). Activations are always computed over whole trials.
     P, opts, sets, bx, cf, sz
         The muscle model's packed parameters, options and curves (``nmbc.muscle._kernels``).
     wtab
@@ -136,9 +142,9 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
         # One job per (muscle, trial) doing activation and muscle-tendon unit: a single
         # parallel region per call, so that a thread preempted by another process delays one
         # barrier only (the machine is shared).
-        _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, wtab, mode,
-                      pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force, lnorm,
-                      pen_out, fail_out, keep_act)  # fmt: skip
+        _whole_trials(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx, cf, sz,
+                      wtab, mode, pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form, act,
+                      force, lnorm, pen_out, fail_out, keep_act)  # fmt: skip
         return
     # Activations: one job per (muscle, trial).
     for job in prange(n_k * n_t):
@@ -152,20 +158,20 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
                 time[s:e], exc[m, s:e], P[mk.P_SHAPE, m], P[mk.P_C1, m], P[mk.P_C2, m],
                 P[mk.P_DELAY, m], mode, act[k, s:e],
             )  # fmt: skip
-    table = _chunk_table(muscles, offsets, chunk)
+    table = _chunk_table(muscles, segments, chunk)
     n_jobs = table.shape[0]
     job_pen = np.zeros(n_jobs)
     job_fail = np.zeros(n_jobs, dtype=np.int64)
-    starts = offsets[:-1]
+    n_s = segments.shape[0]
     for j in prange(n_jobs):
         k = table[j, 0]
         a = table[j, 1]
         b = table[j, 2]
         m = muscles[k]
-        # A chunk that does not start a trial begins one frame early, for the velocity.
+        # A chunk that does not start a segment begins one frame early, for the velocity.
         first = a
-        for t in range(n_t):
-            if starts[t] == a:
+        for t in range(n_s):
+            if segments[t, 0] == a:
                 first = -1
         lead = 0 if first == -1 else 1
         s = a - lead
@@ -206,24 +212,46 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz
 
 
 @jit(parallel=True)
-def _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, wtab, mode,
-                  pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force, lnorm,
-                  pen_out, fail_out, keep_act):  # fmt: skip
-    """:func:`_compute_muscles` with one job per (muscle, trial) (elastic tendon)."""
+def _whole_trials(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx, cf, sz, wtab,
+                  mode, pen_w, pen_low, pen_high, pen_weight, pen_exp, pen_form, act, force,
+                  lnorm, pen_out, fail_out, keep_act):  # fmt: skip
+    """:func:`_compute_muscles` with one job per (muscle, segment) (elastic tendon).
+
+    When the segments are the trials, a job computes its trial's activation first (one
+    parallel region); otherwise the activations of whole trials come first, in a region of
+    their own.
+    """
     n_k = muscles.shape[0]
     n_t = offsets.shape[0] - 1
-    n_jobs = n_k * n_t
+    n_s = segments.shape[0]
+    whole = n_s == n_t
+    for t in range(n_t if whole else 0):
+        if segments[t, 0] != offsets[t] or segments[t, 1] != offsets[t + 1]:
+            whole = False
+    if not whole and keep_act == 0:
+        for j in prange(n_k * n_t):
+            k = j // n_t
+            t = j % n_t
+            m = muscles[k]
+            s = offsets[t]
+            e = offsets[t + 1]
+            if e > s:
+                mk._activation_trajectory(
+                    time[s:e], exc[m, s:e], P[mk.P_SHAPE, m], P[mk.P_C1, m], P[mk.P_C2, m],
+                    P[mk.P_DELAY, m], mode, act[k, s:e],
+                )  # fmt: skip
+    n_jobs = n_k * n_s
     job_pen = np.zeros(n_jobs)
     job_fail = np.zeros(n_jobs, dtype=np.int64)
     for j in prange(n_jobs):
-        k = j // n_t
-        t = j % n_t
+        k = j // n_s
+        t = j % n_s
         m = muscles[k]
-        s = offsets[t]
-        e = offsets[t + 1]
+        s = segments[t, 0]
+        e = segments[t, 1]
         if e <= s:
             continue
-        if keep_act == 0:
+        if whole and keep_act == 0:
             mk._activation_trajectory(
                 time[s:e], exc[m, s:e], P[mk.P_SHAPE, m], P[mk.P_C1, m], P[mk.P_C2, m],
                 P[mk.P_DELAY, m], mode, act[k, s:e],
@@ -256,7 +284,7 @@ def _whole_trials(muscles, time, exc, lmt, offsets, P, opts, sets, bx, cf, sz, w
         pen_out[k] = 0.0
         fail_out[k] = 0
     for j in range(n_jobs):
-        k = j // n_t
+        k = j // n_s
         pen_out[k] += job_pen[j]
         fail_out[k] += job_fail[j]
 

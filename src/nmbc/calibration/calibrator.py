@@ -361,9 +361,15 @@ class Calibrator:
         return full
 
     def prepare(
-        self, subject: Subject | str | PathLike[str], trials: Sequence[Trial | str | PathLike[str]]
+        self,
+        subject: Subject | str | PathLike[str],
+        trials: Sequence[Trial | str | PathLike[str]],
+        segments: Sequence[Any] | None = None,
     ) -> tuple[Subject, EmgDrivenModel, TorqueObjective]:
-        """The restricted model and the objective ``fit`` would anneal (for inspection)."""
+        """The restricted model and the objective ``fit`` would anneal (for inspection).
+
+        ``segments``: per trial, the frame ranges to simulate (``None``: all); see
+        :class:`~nmbc.calibration.objective.TorqueObjective`."""
         s = self.settings or CalibrationSettings()
         full = subject if isinstance(subject, Subject) else load_subject(subject)
         specs = s.specs()
@@ -396,21 +402,27 @@ class Calibrator:
             [rule.trial_mask(t, model.dof_names) for t in loaded] if rule is not None else None
         )
         obj = TorqueObjective(
-            model, prepared, coords, dofs=dofs, settings=s.objective, exclude=exclude
-        )
+            model, prepared, coords, dofs=dofs, settings=s.objective, exclude=exclude,
+            segments=segments,
+        )  # fmt: skip
         return full, model, obj
 
     def fit(
         self,
         subject: Subject | str | PathLike[str],
         trials: Sequence[Trial | str | PathLike[str]],
+        segments: Sequence[Any] | None = None,
     ) -> CalibrationResult:
         """Calibrate ``subject`` on ``trials`` (``Trial`` objects, folders or
-        ``PATH@START:END``); returns the result and keeps it as :attr:`result_`."""
+        ``PATH@START:END``); returns the result and keeps it as :attr:`result_`.
+
+        ``segments`` (per trial, ``None`` or ``[start, stop)`` frame ranges) simulates only
+        those frames (an ensemble member's kept cycles and their lead-ins; every frame that
+        counts must lie in one)."""
         t0 = time.perf_counter()
         s = self.settings or CalibrationSettings()
         s.annealing.validate()
-        full, model, obj = self.prepare(subject, trials)
+        full, model, obj = self.prepare(subject, trials, segments)
         coords: list[CalibrationCoordinate] = list(obj.coordinates)
         x0 = obj.start
         f0 = obj.reset(x0)

@@ -15,9 +15,20 @@ Members
   frames before the first heel strike join the first cycle, a rejected stride joins the one
   before), and a random half of each trial's blocks is kept (drawn without replacement from a
   stream of its own, ``SeedSequence(s + i, spawn_key=(1,))``). The inverse-dynamics torque of
-  the other blocks is set to NaN, so they drop out of the objective while the model is still
-  simulated over every frame (the activation, fibre and EMG-floor states need the continuous
-  recording; cutting the cycles out would restart them at every cut).
+  the other blocks is set to NaN, so they drop out of the objective.
+
+Simulating only the kept cycles
+-------------------------------
+A member simulates the muscle-tendon units of its kept cycles only: each run of consecutive
+kept blocks plus a lead-in of :func:`lead_in_frames` before it (``segments`` of
+:class:`~nmbc.calibration.objective.TorqueObjective`). Everything with a long memory is still
+computed over the whole recording: the excitations (the EMG floor runs over every frame, in
+:meth:`~nmbc.model.emgdriven.EmgDrivenModel.prepare`) and the activations (the neural
+recursion and the electromechanical delay see every frame; they are cheap). Only the fibre
+state restarts at a segment's first frame, and the lead-in covers its memory: exact with a
+stiff tendon (the cost equals the whole-recording cost to rounding), within the tolerance
+:data:`ELASTIC_LEAD_S` is chosen for with an elastic one. Weights, exclusions (spikes, the
+heel-strike rule, the first ``exclude_initial_s``) are those of the whole trial.
 
 Why half of the cycles rather than a with-replacement bootstrap: a cycle drawn twice needs a
 frame weight of 2 in the objective, which its public API does not take, while half-sampling
@@ -49,11 +60,14 @@ import numpy as np
 from nmbc.errors import ConfigError
 
 __all__ = [
+    "ELASTIC_LEAD_S",
     "FALLBACK_BLOCK_S",
     "MAX_SEED",
     "EnsembleResult",
     "cycle_blocks",
     "fit_ensemble",
+    "kept_segments",
+    "lead_in_frames",
     "member_seeds",
 ]
 
@@ -64,6 +78,18 @@ MAX_SEED = 2**32 - 1
 
 #: Block length for trials without gait cycles, s.
 FALLBACK_BLOCK_S = 1.0
+
+#: Lead-in before each run of kept cycles with an elastic tendon, s. Each frame's fibre-tendon
+#: equilibrium depends on the previous fibre length through the fibre velocity (damping and
+#: force–velocity), a memory that decays geometrically. Linearised, an error of the fibre length
+#: decays with the time constant τ = c / (k_t + k_f), c = ∂F/∂v the force's slope in the fibre
+#: velocity and k_t, k_f the tendon's and fibre's stiffness: at full activation c ≈ 5 F_max per
+#: v_max·L_opt (the force–velocity curve's slope at rest), and a loaded tendon's k_t ≈ 37 F_max
+#: per unit strain over L_slack, so τ ≈ 5 L_slack / (37 v_max L_opt) ≤ 0.2 s for L_slack/L_opt ≤
+#: 7 and v_max ≥ 5 L_opt/s (the ``nmbc`` preset's bound). One second is 5 τ (the error below
+#: 1 % of what it was at the lead-in's start, which is itself the gap between a static and a
+#: moving equilibrium). Its effect on the objective is tested on walk36 and on a virtual walk.
+ELASTIC_LEAD_S = 1.0
 
 METHOD = (
     "member 0: every frame; members 1..N-1: seed + i and a random half of each trial's gait "
@@ -127,6 +153,48 @@ def _half(n_blocks: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.permutation(n_blocks)[:k])
 
 
+def lead_in_frames(options: Any, rate_hz: float) -> int:
+    """Frames simulated before a run of kept cycles so that the fibre state there is the
+    whole recording's (module docstring).
+
+    Activations run over whole trials (exact), so only the muscle-tendon state needs a
+    lead-in: 1 frame with a stiff tendon and nmbc's fibre velocity (the difference with the
+    previous frame, exact); CEINMS-RT's velocity (a spline through the last
+    ``TRACE_SIZE`` fibre lengths) needs that many frames (exact with a stiff tendon); an
+    elastic tendon adds :data:`ELASTIC_LEAD_S` seconds.
+
+    Parameters
+    ----------
+    options
+        The model's :class:`~nmbc.muscle.mtu.MuscleTendonOptions`.
+    rate_hz
+        Frame rate of the trial, Hz.
+    """
+    from nmbc.muscle._kernels import TRACE_SIZE
+
+    frames = TRACE_SIZE if options.ceinms else 1
+    if options.tendon == "elastic":
+        frames += math.ceil(ELASTIC_LEAD_S * float(rate_hz))
+    return int(frames)
+
+
+def kept_segments(keep: np.ndarray, lead: int) -> np.ndarray:
+    """``[start, stop)`` frame ranges that simulate the frames of ``keep``: each run of kept
+    frames with ``lead`` frames before it (from the trial's start at most), runs whose
+    lead-ins would overlap merged. ``(k, 2)`` int64."""
+    keep = np.asarray(keep, dtype=bool)
+    edges = np.diff(np.concatenate([[0], keep.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    rows: list[list[int]] = []
+    for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+        a = max(0, a - lead)
+        if rows and a <= rows[-1][1]:
+            rows[-1][1] = b
+        else:
+            rows.append([a, b])
+    return np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+
 def _masked(trial: Any, keep: np.ndarray) -> Any:
     """``trial`` with the inverse-dynamics torque set to NaN where ``keep`` is false."""
     from nmbc.io.trial import Signals
@@ -150,7 +218,16 @@ def _fit_member(
     from nmbc.model.emgdriven import EmgDrivenModel
 
     fitted = [t if k is None else _masked(t, k) for t, k in zip(trials, keeps, strict=True)]
-    result = Calibrator(settings, geometry=geometry).fit(subject, fitted)
+    calibrator = Calibrator(settings, geometry=geometry)
+    segments = None
+    if any(k is not None for k in keeps):
+        options = calibrator.model_subject(subject).options()
+        segments = [
+            None if k is None
+            else kept_segments(k, lead_in_frames(options, 1.0 / float(np.median(np.diff(t.time)))))
+            for t, k in zip(trials, keeps, strict=True)
+        ]  # fmt: skip
+    result = calibrator.fit(subject, fitted, segments)
     model = EmgDrivenModel(result.subject, geometry=geometry)
     torques = []
     for t in trials:

@@ -41,6 +41,15 @@ Frames that do not count
 The model is still simulated over every frame (its states need them); excluded frames only drop
 out of the sums. :meth:`TorqueObjective.exclusions` reports them.
 
+Simulating pieces of the trials
+-------------------------------
+``segments`` (per trial, ``[start, stop)`` frame ranges) restricts the muscle-tendon units to
+those frames: an ensemble member that fits half of the gait cycles simulates each run of kept
+cycles plus a short lead-in (:func:`nmbc.calibration.ensemble.lead_in_frames`) instead of the
+whole trial. Activations are still computed over whole trials (they are cheap, and exact
+then), and every frame that counts must lie in a segment; the fibre state restarts at each
+segment's first frame. Weights, exclusions and fits are those of the whole trials.
+
 Fast mode
 ---------
 :class:`TorqueObjective` is an :class:`~nmbc.calibration.annealing.IncrementalObjective`: a
@@ -347,6 +356,10 @@ class TorqueObjective:
     exclude
         Per trial, ``None`` or a bool ``(n_frames, n_model_dofs)`` of further frames to leave out
         (the calibrator passes :class:`HeelStrikeRule` masks here).
+    segments
+        Per trial, ``None`` (every frame) or an int ``(k, 2)`` array of ``[start, stop)`` frame
+        ranges, sorted and disjoint, to simulate the muscle-tendon units on (module docstring:
+        "Simulating pieces of the trials"); frames outside them must not count.
     """
 
     def __init__(
@@ -357,6 +370,7 @@ class TorqueObjective:
         dofs: Sequence[str] | None = None,
         settings: ObjectiveSettings | None = None,
         exclude: Sequence[np.ndarray | None] | None = None,
+        segments: Sequence[np.ndarray | None] | None = None,
     ) -> None:
         self.model = model
         self.settings = settings or ObjectiveSettings()
@@ -370,6 +384,9 @@ class TorqueObjective:
         if exclude is not None and len(exclude) != len(self.trials):
             raise ConfigError(f"exclude: expected {len(self.trials)} masks, got {len(exclude)}")
         self._extra = list(exclude) if exclude is not None else [None] * len(self.trials)
+        if segments is not None and len(segments) != len(self.trials):
+            raise ConfigError(f"segments: expected {len(self.trials)} entries, got {len(segments)}")
+        self._pieces = list(segments) if segments is not None else [None] * len(self.trials)
         for p, mask in zip(self.trials, self._extra, strict=True):
             if mask is not None and np.shape(mask) != (p.time.size, len(model.dof_names)):
                 raise ConfigError(
@@ -456,10 +473,12 @@ class TorqueObjective:
         n_d = len(dof_idx)
         self._offsets = offsets
         self._time = np.ascontiguousarray(np.concatenate([p.time for p in trials]))
+        self._segments = self._global_segments(offsets)
         # CEINMS-RT's fibre-velocity weights depend on the frame times only: computed once here
-        # instead of per muscle, frame and evaluation.
+        # instead of per muscle, frame and evaluation (restarting where the fibre state does).
+        bounds = np.unique(np.concatenate([offsets, self._segments.ravel()]))
         self._wtab = (
-            mk.trace_table(self._time, offsets)
+            mk.trace_table(self._time, bounds)
             if self._opts[mk.O_CEINMS] == 1
             else mk.no_trace_table()
         )
@@ -532,6 +551,17 @@ class TorqueObjective:
             pen_w[a:b] = np.where(any_dof, 1.0 / (n_trials * any_dof.sum()), 0.0)
         if s.penalty_weight == 0:
             pen_w[:] = 0.0
+        simulated = np.zeros(n, dtype=bool)
+        for a, b in self._segments:
+            simulated[a:b] = True
+        outside = ~simulated & ((w > 0).any(axis=1) | (pen_w > 0))
+        if outside.any():
+            g = int(np.argmax(outside))
+            t = int(np.searchsorted(offsets, g, side="right")) - 1
+            raise ConfigError(
+                f"segments of trial '{trials[t].name}': frame {g - offsets[t]} counts in the "
+                "objective but lies outside every simulated segment"
+            )
         self._tau = np.ascontiguousarray(tau)
         self._w = np.ascontiguousarray(w)
         self._pen_w = pen_w
@@ -543,6 +573,36 @@ class TorqueObjective:
             float(s.penalty_exponent),
             ck.PEN_EXCESS if s.penalty_form == "excess" else ck.PEN_DEVIATION,
         )
+
+    def _global_segments(self, offsets: np.ndarray) -> np.ndarray:
+        """``(S, 2)`` int64 ``[start, stop)`` ranges over the concatenated frames (checked)."""
+        rows = []
+        for t, (p, seg) in enumerate(zip(self.trials, self._pieces, strict=True)):
+            n = p.time.size
+            if seg is None:
+                rows.append((0 + offsets[t], n + offsets[t]))
+                continue
+            seg = np.asarray(seg)
+            if seg.ndim != 2 or seg.shape[1] != 2 or seg.shape[0] == 0:
+                raise ConfigError(
+                    f"segments of trial '{p.name}' must be a (k, 2) array of [start, stop) "
+                    f"frames, got shape {seg.shape}"
+                )
+            prev = 0
+            for a, b in seg.tolist():
+                if not (a >= prev and b > a and b <= n) or a != int(a) or b != int(b):
+                    raise ConfigError(
+                        f"segments of trial '{p.name}': [{a}, {b}) is not a sorted, disjoint, "
+                        f"non-empty frame range inside its {n} frames"
+                    )
+                rows.append((int(a) + offsets[t], int(b) + offsets[t]))
+                prev = b
+        return np.ascontiguousarray(np.array(rows, dtype=np.int64).reshape(-1, 2))
+
+    @property
+    def simulated_frames(self) -> int:
+        """Frames whose muscle-tendon units an evaluation simulates (all, without segments)."""
+        return int(sum(b - a for a, b in self._segments))
 
     # -- parameters --------------------------------------------------------------------------
 
@@ -620,7 +680,8 @@ class TorqueObjective:
     ) -> None:  # fmt: skip
         bx, cf, sz = self._curves
         ck._compute_muscles(
-            muscles, self._time, self._exc, self._lmt, self._offsets, P, self._opts, S,
+            muscles, self._time, self._exc, self._lmt, self._offsets, self._segments, P,
+            self._opts, S,
             bx, cf, sz, self._wtab, self._chunk, self._pen_w, *self._pen_args, act, force,
             lnorm, pen, fail, keep_act,
         )  # fmt: skip

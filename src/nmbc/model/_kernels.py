@@ -90,6 +90,8 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
     n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, f0[o_l : o_l + ngeo],
                           f0[o_r : o_r + ngeo * nc].reshape((ngeo, nc)), oor)  # fmt: skip
     n_bad = 0
+    # A computed bool, not the literal True: a literal would compile _model_step a second time.
+    commit = n > 0
     for k in range(n):
         m = members[k]
         f = fb[m.f_start : m.f_stop]
@@ -102,7 +104,7 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
             for g in range(ngeo * nc):
                 f[o + g] = f0[o_r + g]
         t_now = m.time + dt
-        n_bad += _model_step_packed(exc, dt, t_now, f, i, True)
+        n_bad += _model_step_packed(exc, dt, t_now, f, i, commit)
         m.time = t_now
         o = i[H_F_TQ]
         for j in range(ndof):
