@@ -18,9 +18,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from calibration.virtual_walk import strength_subject, walking_trial
 from calibration_fixtures import ankle_subject
 
+from calibration.virtual_walk import strength_subject, walking_trial
 from nmbc.calibration import CalibrationSettings, Calibrator
 from nmbc.calibration.ensemble import _half, _masked, cycle_blocks, kept_segments, lead_in_frames
 from nmbc.errors import ConfigError
