@@ -160,8 +160,8 @@ def lead_in_frames(options: Any, rate_hz: float) -> int:
     Activations run over whole trials (exact), so only the muscle-tendon state needs a
     lead-in: 1 frame with a stiff tendon and nmbc's fibre velocity (the difference with the
     previous frame, exact); CEINMS-RT's velocity (a spline through the last
-    ``TRACE_SIZE`` fibre lengths) needs that many frames (exact with a stiff tendon); an
-    elastic tendon adds :data:`ELASTIC_LEAD_S` seconds.
+    ``options.velocity_frames`` fibre lengths) needs that many frames (exact with a stiff
+    tendon); an elastic tendon adds :data:`ELASTIC_LEAD_S` seconds.
 
     Parameters
     ----------
@@ -170,9 +170,7 @@ def lead_in_frames(options: Any, rate_hz: float) -> int:
     rate_hz
         Frame rate of the trial, Hz.
     """
-    from nmbc.muscle._kernels import TRACE_SIZE
-
-    frames = TRACE_SIZE if options.ceinms else 1
+    frames = options.velocity_frames
     if options.tendon == "elastic":
         frames += math.ceil(ELASTIC_LEAD_S * float(rate_hz))
     return int(frames)

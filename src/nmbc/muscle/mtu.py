@@ -288,6 +288,12 @@ class MuscleTendonOptions:
         base.update(overrides)
         return cls(**base)
 
+    @property
+    def velocity_frames(self) -> int:
+        """Past frames of fibre length the fibre velocity is computed from: 1 (the difference
+        with the previous frame), or CEINMS-RT's spline trace of ``TRACE_SIZE`` points."""
+        return int(kern.TRACE_SIZE) if self.ceinms else 1
+
     def validate(self) -> None:
         """Raise :class:`ConfigError` for unknown choices or impossible values."""
         choices = {
