@@ -290,39 +290,38 @@ def _whole_trials(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx,
 
 
 @jit
-def _torques(force, ma, out):
-    """``out[n, d] = Σ_m force[m, n] ma[m, n, d]`` (all muscles)."""
+def _torques(force, ma, segments, out):
+    """``out[n, d] = Σ_m force[m, n] ma[m, n, d]`` (all muscles) on the frames of
+    ``segments`` (``(S, 2)`` ``[start, stop)``; the others are not simulated and keep 0)."""
     n_m = force.shape[0]
-    n = force.shape[1]
     n_d = ma.shape[2]
-    for i in range(n):
-        for d in range(n_d):
-            acc = 0.0
-            for m in range(n_m):
-                acc += force[m, i] * ma[m, i, d]
-            out[i, d] = acc
+    for s in range(segments.shape[0]):
+        for i in range(segments[s, 0], segments[s, 1]):
+            for d in range(n_d):
+                acc = 0.0
+                for m in range(n_m):
+                    acc += force[m, i] * ma[m, i, d]
+                out[i, d] = acc
 
 
 @jit
-def _torque_error(muscles, new_force, force, torque, ma, tau_id, w):
+def _torque_error(muscles, new_force, force, torque, ma, tau_id, w, segments):
     """Weighted squared torque error with muscles ``muscles`` replaced by ``new_force``.
 
     ``torque`` is the committed torque ``(N, D)``; the candidate torque is
     ``torque + Σ_k (new_force[k] − force[muscles[k]]) ma[muscles[k]]``. Returns
-    ``Σ_{n,d} w[n, d] (τ − τ_ID)²`` summed in fixed blocks of :data:`SUM_BLOCK` frames.
+    ``Σ_{n,d} w[n, d] (τ − τ_ID)²`` summed in fixed blocks of :data:`SUM_BLOCK` frames, over the
+    frames of ``segments`` (every frame with a weight lies in one; the sums do not depend on
+    how the frames are cut into segments).
     """
     n = torque.shape[0]
     n_d = torque.shape[1]
     n_k = muscles.shape[0]
     n_b = (n + SUM_BLOCK - 1) // SUM_BLOCK
     part = np.zeros(n_b)
-    for b in range(n_b):
-        lo = b * SUM_BLOCK
-        hi = lo + SUM_BLOCK
-        if hi > n:
-            hi = n
-        acc = 0.0
-        for i in range(lo, hi):
+    for s in range(segments.shape[0]):
+        for i in range(segments[s, 0], segments[s, 1]):
+            b = i // SUM_BLOCK  # each term added in frame order, as over every frame
             for d in range(n_d):
                 wt = w[i, d]
                 if wt == 0.0:
@@ -332,8 +331,7 @@ def _torque_error(muscles, new_force, force, torque, ma, tau_id, w):
                     m = muscles[k]
                     tau += (new_force[k, i] - force[m, i]) * ma[m, i, d]
                 r = tau - tau_id[i, d]
-                acc += wt * r * r
-        part[b] = acc
+                part[b] += wt * r * r
     total = 0.0
     for b in range(n_b):
         total += part[b]

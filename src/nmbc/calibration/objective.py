@@ -698,7 +698,7 @@ class TorqueObjective:
         P = self.packed_at(x)
         S = self.settings_at(x)
         self._simulate(self._all, P, S, self._act, self._F, self._L, self._pen, self._fail)
-        ck._torques(self._F, self._ma, self._torque)
+        ck._torques(self._F, self._ma, self._segments, self._torque)
         self._P = P
         self._S = S
         self._pending = None
@@ -706,7 +706,7 @@ class TorqueObjective:
         self.n_evaluations += 1
         none = np.zeros(0, dtype=np.int64)
         err = ck._torque_error(none, self._sF[:0], self._F, self._torque, self._ma, self._tau,
-                               self._w)  # fmt: skip
+                               self._w, self._segments)  # fmt: skip
         self.error = float(err)
         self.penalty = float(ck._sum_ordered(self._pen))
         self._prior_terms = self._prior_at(np.asarray(x, dtype=float))
@@ -736,7 +736,7 @@ class TorqueObjective:
         self._simulate(muscles, P, S, self._sact[:k], self._sF[:k], self._sL[:k],
                        self._spen[:k], self._sfail[:k], keep_act)  # fmt: skip
         err = ck._torque_error(muscles, self._sF[:k], self._F, self._torque, self._ma, self._tau,
-                               self._w)  # fmt: skip
+                               self._w, self._segments)  # fmt: skip
         self._pending = (index, float(value), P, S)
         self.n_evaluations += 1
         prior = self.prior
@@ -762,7 +762,7 @@ class TorqueObjective:
             )
             self.prior = float(self._prior_terms.sum())
         self._fail[muscles] = self._sfail[:k]
-        ck._torques(self._F, self._ma, self._torque)
+        ck._torques(self._F, self._ma, self._segments, self._torque)
         self._P = P
         self._S = S
         self._pending = None
@@ -778,9 +778,10 @@ class TorqueObjective:
         pen, fail = np.zeros(n_m), np.zeros(n_m, dtype=np.int64)
         self._simulate(self._all, P, S, act, F, L, pen, fail)
         torque = np.zeros_like(self._torque)
-        ck._torques(F, self._ma, torque)
+        ck._torques(F, self._ma, self._segments, torque)
         none = np.zeros(0, dtype=np.int64)
-        err = ck._torque_error(none, F[:0], F, torque, self._ma, self._tau, self._w)
+        err = ck._torque_error(none, F[:0], F, torque, self._ma, self._tau, self._w,
+                               self._segments)  # fmt: skip
         return float(err) + float(ck._sum_ordered(pen)) + float(self._prior_at(x).sum())
 
     def _prior_at(self, x: np.ndarray) -> np.ndarray:
