@@ -64,7 +64,7 @@ _CAPS = re.compile(r"^[A-Z][A-Z0-9_]*$")
 #: (importing module, private module of another package) pairs.
 KERNELS_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.model.subject", "nmbc.muscle._kernels"): "model step helper",
+    ("nmbc.model.subject_file", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration.parameters", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration.objective", "nmbc.muscle._kernels"): "model step helper",
