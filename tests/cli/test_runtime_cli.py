@@ -156,7 +156,14 @@ def test_replay_stopped_by_sigterm_reports_what_it_sent(walk36):
     p = subprocess.Popen(
         [*NMBC, *args, "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
     )
-    time.sleep(4.0)
+    # Wait for the replay's outlet rather than a fixed time: on a loaded machine start-up can
+    # take longer than any fixed sleep, and a SIGTERM before the handler is installed kills it.
+    # The handler is installed right after the outlets open; the pause lets frames flow.
+    import pylsl
+
+    found = pylsl.resolve_byprop("name", f"e{tag}", 1, 120.0)
+    assert found, "the replay's EMG outlet never appeared"
+    time.sleep(1.5)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=20)
     assert p.returncode == 0, err
@@ -244,7 +251,17 @@ def _start_real_run(walk36, subject, rec, frames_wanted):
     env = {"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin"}
     tag = uuid.uuid4().hex[:8]
     replay = subprocess.Popen(
-        [*NMBC, "replay", f"{walk36}@0:60", "--emg-name", f"e{tag}", "--angle-name", f"a{tag}"],
+        # --loop: still streaming however long the run takes to compile and start
+        [
+            *NMBC,
+            "replay",
+            f"{walk36}@0:60",
+            "--loop",
+            "--emg-name",
+            f"e{tag}",
+            "--angle-name",
+            f"a{tag}",
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env=env,
