@@ -195,9 +195,9 @@ def test_full_run_with_doubles(walk36, tmp_path, monkeypatch, capsys):
         lambda dofs, support_ratio, **kw: RatioAssistance(dofs, support_ratio),
     )
     tag = uuid.uuid4().hex[:8]
-    # Longer than the run, so data flow for all of it however late the run connects.
+    # Looping, so data flow for all of the run however late it starts and connects.
     trial = load_trial(f"{walk36}@0:6")
-    rep = TrialReplayer(trial, emg_name=f"run-emg-{tag}", angle_name=f"run-ang-{tag}")
+    rep = TrialReplayer(trial, emg_name=f"run-emg-{tag}", angle_name=f"run-ang-{tag}", loop=True)
     rep.open()
     subj = tmp_path / "s.toml"
     subj.write_text("")
