@@ -88,7 +88,8 @@ def test_help_imports_neither_numpy_nor_the_commands():
 
 
 def test_inspect_and_subject_check_import_no_heavy_package(walk36, tmp_path):
-    assert not _imported_after("inspect", str(walk36 / "ik.sto")) & set(HEAVY)
+    # inspect reads a table: not even pydantic (typer's option values go without it)
+    assert not _imported_after("inspect", str(walk36 / "ik.sto")) & {"pydantic", *HEAVY}
     from nmbc.virtual.person import generic_subject_path
 
     assert not _imported_after("subject", "check", str(generic_subject_path())) & set(HEAVY)

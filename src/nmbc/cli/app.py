@@ -24,8 +24,11 @@ import typer
 from typer.core import TyperCommand, TyperGroup
 
 from nmbc import __version__
+from nmbc.cli._coercion import install as _fast_option_values
 from nmbc.cli._common import err_console
 from nmbc.errors import NmbcError
+
+_fast_option_values()  # option values without importing pydantic (see nmbc.cli._coercion)
 
 #: name → (module in ``nmbc.cli`` that registers it, its line in ``nmbc --help``), in the order
 #: of the help. ``tests/cli/test_app.py`` checks each line against the command's own help.
