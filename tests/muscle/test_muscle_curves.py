@@ -114,3 +114,77 @@ def test_bad_points_are_rejected(maker) -> None:
 def test_unknown_interpolation() -> None:
     with pytest.raises(ConfigError, match="pchip or fmm"):
         CurveSet.build("cubic")  # type: ignore[arg-type]
+
+
+def _random_points(rng: np.random.Generator, n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    x = np.cumsum(rng.uniform(1e-3, 1.0, n)) - 0.3
+    if kind == "monotone":
+        return x, np.cumsum(rng.uniform(0.0, 1.0, n))
+    if kind == "flat":  # repeated values: zero slopes, sign changes
+        return x, rng.integers(0, 3, n).astype(float)
+    return x, rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3)
+
+
+POINT_SETS = [*POINTS.values(), CEINMS_TENDON_POINTS]
+
+
+@pytest.mark.parametrize("points", POINT_SETS, ids=[*POINTS, "ceinms_tendon"])
+def test_pchip_coefficients_are_scipys_to_the_bit(points) -> None:
+    """nmbc computes PCHIP itself (scipy.interpolate's import costs 0.7 s at start-up): the
+    reference is scipy's PchipInterpolator, on the shipped curves and on random data."""
+    from scipy.interpolate import PchipInterpolator
+
+    rng = np.random.default_rng(19)
+    sets = [points] + [_random_points(rng, int(rng.integers(4, 40)), k)
+                       for k in ("monotone", "flat", "any") for _ in range(30)]  # fmt: skip
+    for x, y in sets:
+        want = PchipInterpolator(np.asarray(x, float), np.asarray(y, float)).c[::-1].T
+        got = pchip_spline(x, y).coefficients
+        assert np.array_equal(got, want), (x, y)
+
+
+@pytest.mark.parametrize("points", POINT_SETS, ids=[*POINTS, "ceinms_tendon"])
+def test_fmm_solve_is_scipys_solve_banded_to_the_bit(points) -> None:
+    """The FMM spline's tridiagonal solve (LAPACK's gtsv, step for step) against
+    ``scipy.linalg.solve_banded``, on the shipped curves' systems and on random ones that need
+    row interchanges (sub-diagonal larger than the diagonal)."""
+    from scipy.linalg import solve_banded
+
+    from nmbc.muscle.curves import _solve_tridiagonal
+
+    rng = np.random.default_rng(18)
+    x = np.asarray(points[0], float)
+    h = np.diff(x)
+    n = x.size
+    d = np.r_[-h[0], 2.0 * (h[:-1] + h[1:]), -h[-1]]
+    systems = [(np.r_[h[:-1], h[-1]], d, np.r_[h[0], h[1:]], rng.normal(size=n))]
+    for _ in range(200):
+        m = int(rng.integers(2, 30))
+        dl, dd, du, b = (rng.normal(size=k) for k in (m - 1, m, m - 1, m))
+        systems.append((dl, dd * 10.0 ** rng.uniform(-2, 1), du, b))
+    swaps = 0
+    for dl, dd, du, b in systems:
+        ab = np.zeros((3, dd.size))
+        ab[0, 1:], ab[1], ab[2, :-1] = du, dd, dl
+        want = solve_banded((1, 1), ab, b)
+        got = _solve_tridiagonal(dl, dd, du, b, "test")
+        assert np.array_equal(got, want)
+        swaps += bool(np.any(np.abs(dl) > np.abs(dd[:-1])))
+    assert swaps > 50  # the pivoting branch is exercised
+
+
+def test_fmm_spline_is_unchanged_with_scipys_solve(monkeypatch) -> None:
+    """The whole FMM spline equals the one built with scipy's banded solver."""
+    from scipy.linalg import solve_banded
+
+    from nmbc.muscle import curves
+
+    def scipy_solve(dl, d, du, b, what):
+        ab = np.zeros((3, d.size))
+        ab[0, 1:], ab[1], ab[2, :-1] = du, d, dl
+        return solve_banded((1, 1), ab, b)
+
+    ours = [fmm_spline(*p).coefficients for p in POINT_SETS]
+    monkeypatch.setattr(curves, "_solve_tridiagonal", scipy_solve)
+    for got, p in zip(ours, POINT_SETS, strict=True):
+        assert np.array_equal(got, fmm_spline(*p).coefficients)

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.signal import bilinear
 
 from nmbc.control import _kernels as kern
 from nmbc.control.config import ControlConfig
@@ -185,6 +184,8 @@ def design_gains(config: ControlConfig, alpha: float = 0.0) -> ControllerDesign:
     wq = 2.0 * math.pi * c.q_cutoff_hz
     q_num = np.array([0.0, 0.0, wq**2])
     q_den = np.array([1.0, 2.0 * c.q_damping_ratio * wq, wq**2])
+    from scipy.signal import bilinear  # here: scipy.signal takes ~1 s to import
+
     qb, qa = _biquad(*bilinear(q_num, q_den, fs=fs))
     fb, fa = _biquad(*bilinear(pc_den * wq**2 / pc_num, q_den, fs=fs))
     fd = c.derivative_cutoff_hz

@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from nmbc.control import _kernels as kern
 from nmbc.control.config import ControlConfig
@@ -164,6 +163,8 @@ def discretize(params: SeaParams) -> Discretization:
     M[:n, :n] = A * T
     M[:n, n : 2 * n] = np.eye(n) * T
     M[n : 2 * n, 2 * n :] = np.eye(n) * T
+    from scipy.linalg import expm  # here: scipy.linalg takes 0.4 s to import
+
     E = expm(M)
     ad = np.ascontiguousarray(E[:n, :n])  # C order, as the kernels' other callers pass it
     g1 = E[:n, n : 2 * n]  # ∫0^T e^{As} ds

@@ -165,14 +165,48 @@ def _check_points(x: np.ndarray, y: np.ndarray, what: str) -> None:
 
 
 def pchip_spline(x, y, what: str = "curve") -> PiecewiseCubic:
-    """Shape-preserving C¹ cubic through the points (``scipy.interpolate.PchipInterpolator``)."""
-    from scipy.interpolate import PchipInterpolator  # here: scipy takes 0.3 s to import
+    """Shape-preserving C¹ cubic through the points: ``scipy.interpolate.PchipInterpolator``'s.
 
+    The slopes and coefficients are computed here with the same operations in the same order as
+    scipy's ``PchipInterpolator`` and ``CubicHermiteSpline`` (so the numbers are scipy's to the
+    bit, ``tests/muscle/test_muscle_curves.py``): importing ``scipy.interpolate`` takes 0.7 s,
+    more than everything else a model command does before its first frame.
+    """
     xa, ya = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     _check_points(xa, ya, what)
-    p = PchipInterpolator(xa, ya, extrapolate=False)
-    # scipy stores descending powers, shape (4, n-1); ours are ascending, shape (n-1, 4).
-    return PiecewiseCubic(xa, np.ascontiguousarray(p.c[::-1].T), "pchip")
+    hk = xa[1:] - xa[:-1]
+    mk = (ya[1:] - ya[:-1]) / hk
+    # Interior slopes: 0 at a local extremum or a flat side, else the weighted harmonic mean.
+    smk = np.sign(mk)
+    condition = (smk[1:] != smk[:-1]) | (mk[1:] == 0) | (mk[:-1] == 0)
+    w1 = 2 * hk[1:] + hk[:-1]
+    w2 = hk[1:] + 2 * hk[:-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        whmean = (w1 / mk[:-1] + w2 / mk[1:]) / (w1 + w2)
+    dk = np.zeros_like(ya)
+    dk[1:-1][~condition] = 1.0 / whmean[~condition]
+    dk[0] = _pchip_end_slope(hk[0], hk[1], mk[0], mk[1])
+    dk[-1] = _pchip_end_slope(hk[-1], hk[-2], mk[-1], mk[-2])
+    # The cubic Hermite pieces (ascending powers of x - x_k).
+    dx = np.diff(xa)
+    slope = np.diff(ya) / dx
+    t = (dk[:-1] + dk[1:] - 2 * slope) / dx
+    c = np.empty((xa.size - 1, 4))
+    c[:, 0] = ya[:-1]
+    c[:, 1] = dk[:-1]
+    c[:, 2] = (slope - dk[:-1]) / dx - t
+    c[:, 3] = t / dx
+    return PiecewiseCubic(xa, c, "pchip")
+
+
+def _pchip_end_slope(h0: float, h1: float, m0: float, m1: float) -> float:
+    """PCHIP's one-sided three-point end slope, shape-preserving (scipy's ``_edge_case``)."""
+    d = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
+    if np.sign(d) != np.sign(m0):
+        return 0.0
+    if (np.sign(m0) != np.sign(m1)) and (abs(d) > 3.0 * abs(m0)):
+        return 3.0 * m0
+    return d
 
 
 def fmm_spline(x, y, what: str = "curve") -> PiecewiseCubic:
@@ -202,19 +236,55 @@ def fmm_spline(x, y, what: str = "curve") -> PiecewiseCubic:
     rhs[0] = h[0] ** 2 * dd3[0]
     a[-1, -2], a[-1, -1] = h[-1], -h[-1]
     rhs[-1] = -(h[-1] ** 2) * dd3[-1]
-    from scipy.linalg import solve_banded
-
-    ab = np.zeros((3, n))
-    ab[0, 1:] = np.diag(a, 1)
-    ab[1, :] = np.diag(a)
-    ab[2, :-1] = np.diag(a, -1)
-    sigma = solve_banded((1, 1), ab, rhs)
+    sigma = _solve_tridiagonal(np.diag(a, -1), np.diag(a), np.diag(a, 1), rhs, what)
     c = np.empty((n - 1, 4))
     c[:, 0] = ya[:-1]
     c[:, 1] = dd1 - h * (sigma[1:] + 2.0 * sigma[:-1])
     c[:, 2] = 3.0 * sigma[:-1]
     c[:, 3] = (sigma[1:] - sigma[:-1]) / h
     return PiecewiseCubic(xa, c, "fmm")
+
+
+def _solve_tridiagonal(
+    dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndarray, what: str
+) -> np.ndarray:
+    """``x`` with ``A x = b``, ``A`` tridiagonal (sub-, main and super-diagonal ``dl, d, du``).
+
+    LAPACK's ``dgtsv`` (Gaussian elimination with partial pivoting), step for step, which is what
+    ``scipy.linalg.solve_banded((1, 1), ...)`` calls: the same numbers, without importing
+    ``scipy.linalg`` (0.4 s) for a system of a dozen unknowns.
+    """
+    dl, d, du, x = (list(map(float, v)) for v in (dl, d, du, b))
+    du.append(0.0)
+    n = len(d)
+    for i in range(n - 1):
+        if abs(d[i]) >= abs(dl[i]):  # no row interchange
+            if d[i] == 0.0:
+                raise ConfigError(f"{what}: the spline's equations are singular")
+            fact = dl[i] / d[i]
+            d[i + 1] = d[i + 1] - fact * du[i]
+            x[i + 1] = x[i + 1] - fact * x[i]
+            dl[i] = 0.0
+        else:  # interchange rows i and i + 1
+            fact = d[i] / dl[i]
+            d[i] = dl[i]
+            temp = d[i + 1]
+            d[i + 1] = du[i] - fact * temp
+            if i < n - 2:
+                dl[i] = du[i + 1]
+                du[i + 1] = -fact * dl[i]
+            du[i] = temp
+            temp = x[i]
+            x[i] = x[i + 1]
+            x[i + 1] = temp - fact * x[i + 1]
+    if d[n - 1] == 0.0:
+        raise ConfigError(f"{what}: the spline's equations are singular")
+    x[n - 1] = x[n - 1] / d[n - 1]
+    if n > 1:
+        x[n - 2] = (x[n - 2] - du[n - 2] * x[n - 1]) / d[n - 2]
+    for i in range(n - 3, -1, -1):
+        x[i] = (x[i] - du[i] * x[i + 1] - dl[i] * x[i + 2]) / d[i]
+    return np.array(x)
 
 
 def _spline(kind: str, points, what: str) -> PiecewiseCubic:

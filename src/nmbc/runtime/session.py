@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 from nmbc.errors import ConfigError
-from nmbc.runtime import actuator as actuator_mod
 from nmbc.runtime import lsl, stages
 from nmbc.runtime import online as online_mod
 from nmbc.runtime.clock import MonotonicClock, realtime_priority
@@ -390,7 +389,10 @@ class Session:
             assistance = online_mod.TransparentAssistance(assistance, model, self.calibrator)
         act = self.actuator
         if act is None and self.simulate_actuator:
-            act = actuator_mod.build_actuator(
+            # here: the controller design imports scipy (a second at start-up otherwise)
+            from nmbc.runtime.actuator import build_actuator
+
+            act = build_actuator(
                 dofs, period=period, config=self.actuator_config, design=self.controller_design
             )
         emg, angles = self._open_sources(model, dofs if act is not None else ())
