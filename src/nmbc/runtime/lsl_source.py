@@ -12,6 +12,7 @@ import socket
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -410,11 +411,19 @@ def open_source(
     source_id: str | None = None,
     timeout: float = 5.0,
     source_id_option: str | None = None,
+    info: Any = None,
 ) -> LslSource:
-    """Resolve a stream by name and type and open it as an :class:`LslSource`."""
-    info = resolve_stream(
-        name, stream_type, source_id=source_id, timeout=timeout, source_id_option=source_id_option
-    )
+    """Resolve a stream by name and type and open it as an :class:`LslSource` (``info``: the
+    stream's ``StreamInfo`` if already resolved, by :func:`resolve_stream` with these
+    arguments)."""
+    if info is None:
+        info = resolve_stream(
+            name,
+            stream_type,
+            source_id=source_id,
+            timeout=timeout,
+            source_id_option=source_id_option,
+        )
     return LslSource(
         info,
         channel_names,

@@ -22,6 +22,7 @@ import logging
 import math
 import platform
 import sys
+import threading
 from collections.abc import Mapping, Sequence
 from os import PathLike
 from pathlib import Path
@@ -339,6 +340,10 @@ class Session:
         safety = self.safety_config
         assert safety is not None
         period = 1.0 / self.rate_hz
+        # Finding the streams waits on the network (SAME_NAME_WAIT_S per stream, to see a second
+        # outlet of the same name): that runs beside the model's loading; the results (or
+        # errors) are taken in _open_sources, after the stages, in the same order as before.
+        self._resolving = self._resolve_in_background()
         # The stages first: without them there is nothing to run.
         subj = self._subject()
         aux_inputs = self.aux_inputs
@@ -450,9 +455,29 @@ class Session:
         args.setdefault("jump_limit_nm", safety.estimate_jump_nm)
         return args
 
+    def _resolve_in_background(self) -> dict[str, _Resolve]:
+        if self.sources is not None:
+            return {}
+        emg = _Resolve(
+            str(self.emg_stream),
+            "EMG",
+            source_id=self.emg_source_id,
+            timeout=self.resolve_timeout,
+            source_id_option=self._n("emg_source_id"),
+        )
+        angles = _Resolve(
+            str(self.angle_stream),
+            self.angle_type or None,
+            source_id=self.angle_source_id,
+            timeout=self.resolve_timeout,
+            source_id_option=self._n("angle_source_id"),
+        )
+        return {"emg": emg, "angles": angles}
+
     def _open_sources(self, model: Any, act_dofs: tuple[str, ...]) -> tuple[Any, Any]:
         if self.sources is not None:
             return self.sources
+        resolving = getattr(self, "_resolving", None) or self._resolve_in_background()
         log.info("resolving the EMG stream %s", self.emg_stream)
         emg = lsl.open_source(
             str(self.emg_stream),
@@ -463,6 +488,7 @@ class Session:
             timeout=self.resolve_timeout,
             source_id=self.emg_source_id,
             source_id_option=self._n("emg_source_id"),
+            info=resolving["emg"].result(),
         )
         self._opened.append(emg)
         coords = tuple(dict.fromkeys([*model.coordinate_names, *act_dofs]))
@@ -476,6 +502,7 @@ class Session:
             timeout=self.resolve_timeout,
             source_id=self.angle_source_id,
             source_id_option=self._n("angle_source_id"),
+            info=resolving["angles"].result(),
         )
         self._opened.append(angles)
         return emg, angles
@@ -599,3 +626,28 @@ class Session:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _Resolve:
+    """:func:`~nmbc.runtime.lsl.resolve_stream` in a daemon thread; :meth:`result` waits for
+    it and returns the stream's info or raises its error (a daemon thread: a run that fails
+    before it needs the streams does not wait for the resolve's timeout at exit)."""
+
+    def __init__(self, name: str, stream_type: str | None, **kw: Any) -> None:
+        self._out: list[Any] = []
+        self._error: list[BaseException] = []
+
+        def work() -> None:
+            try:
+                self._out.append(lsl.resolve_stream(name, stream_type, **kw))
+            except BaseException as exc:  # handed to result()
+                self._error.append(exc)
+
+        self._thread = threading.Thread(target=work, name=f"resolve {name}", daemon=True)
+        self._thread.start()
+
+    def result(self) -> Any:
+        self._thread.join()
+        if self._error:
+            raise self._error[0]
+        return self._out[0]
