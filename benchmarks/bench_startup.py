@@ -9,14 +9,15 @@ cache (``nmbc warmup``) ≤ 20 s.
 Each command runs in a fresh process ``--repeat`` times, interleaved between this checkout
 ("after") and, with ``--before SRC``, another source tree ("before", e.g. ``/work/main/src``),
 each with its own warmed numba cache; the figures are the minimum and the median wall time,
-and the minimum CPU time (user + system) of the process. ``--importtime`` prints the largest
-imports of each command (``python -X importtime``). ``--cold`` times the first run with an
+and the minimum CPU time (user + system) of the process. Then the largest imports of each
+command of this checkout (``python -X importtime``, one run each; ``--no-importtime`` skips
+them) and which heavy packages it imported. ``--cold`` times the first run with an
 empty ``NUMBA_CACHE_DIR``: ``nmbc warmup`` for this checkout, and ``estimate`` + ``run`` of
 both trees, and reports what dominated the compilation.
 
 Usage::
 
-    python benchmarks/bench_startup.py [--before /work/main/src] [--repeat 7] [--importtime]
+    python benchmarks/bench_startup.py [--before /work/main/src] [--repeat 7] [--no-importtime]
     python benchmarks/bench_startup.py --cold [--before /work/main/src]
 
 It needs the shared data (walk36, CEINMS-RT's subject and splines) beside the clone or in
@@ -81,7 +82,7 @@ def _fixtures(tmp: Path) -> dict[str, Path]:
 
 
 def _commands(fx: dict[str, Path]) -> dict[str, list[str]]:
-    trial = f"{LOWERLIMB / 'walk36'}@19:19.1"  # 11 frames
+    trial = f"{LOWERLIMB / 'walk36'}@19:19.11"  # 11 frames (0.1 s: the shortest estimate takes)
     return {
         "--help": ["--help"],
         "inspect": ["inspect", str(fx["ik"])],
@@ -102,14 +103,18 @@ def _replay(tag: str, cache: Path):
     )
 
 
-def _first_frame(src: Path, cache: Path, subject: Path, tag: str, tmp: Path) -> tuple[float, float]:
-    """(s from spawn to the first recorded model torque, CPU s of the whole run process)."""
-    rec = tmp / f"rec-{uuid.uuid4().hex[:8]}"
-    args = [
+def _run_args(subject: Path, tag: str, rec: Path) -> list[str]:
+    return [
         "run", str(subject), "--emg-stream", f"{tag}_emg", "--angle-stream", f"{tag}_ang",
         "--duration", "1.5", "--json", "--no-realtime", "--record", str(rec),
         "--outlet-prefix", f"{tag}_{uuid.uuid4().hex[:6]}",
     ]  # fmt: skip
+
+
+def _first_frame(src: Path, cache: Path, subject: Path, tag: str, tmp: Path) -> tuple[float, float]:
+    """(s from spawn to the first recorded model torque, CPU s of the whole run process)."""
+    rec = tmp / f"rec-{uuid.uuid4().hex[:8]}"
+    args = _run_args(subject, tag, rec)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     code = (
         "import time, sys; t = time.monotonic()\n"
@@ -152,6 +157,7 @@ def bench_warm(before: Path | None, repeat: int, importtime: bool, with_run: boo
             for args in cmds.values():
                 _nmbc(src, caches[k], *args)
         results: dict[tuple[str, str], list[tuple[float, float]]] = {}
+        imports: dict[str, tuple[float, list[tuple[float, str]], list[str]]] = {}
         for _ in range(repeat):
             for name, args in cmds.items():
                 for k, src in trees.items():
@@ -174,6 +180,10 @@ def bench_warm(before: Path | None, repeat: int, importtime: bool, with_run: boo
                     for k, src in trees.items():
                         row = _first_frame(src, caches[k], fx["subject"], tag, tmp)
                         results.setdefault(("run", k), []).append(row)
+                if importtime:  # while the replay streams (run needs it)
+                    rec = tmp / f"rec-{uuid.uuid4().hex[:8]}"
+                    with_it = {**cmds, "run": _run_args(fx["subject"], tag, rec)}
+                    imports = {n: _importtime(a, caches["after"]) for n, a in with_it.items()}
             finally:
                 replay.terminate()
                 replay.wait(10)
@@ -193,26 +203,36 @@ def bench_warm(before: Path | None, repeat: int, importtime: bool, with_run: boo
                 label = "run (to first frame)" if name == "run" else name
                 print(f"{label:22s} {k:6s} {_summary(rows)}{mark}")
         if importtime:
-            for name, args in cmds.items():
-                _importtime(name, args, caches["after"])
+            if not with_run:
+                imports = {n: _importtime(a, caches["after"]) for n, a in cmds.items()}
+            for name, (total, top, heavy) in imports.items():
+                print(f"\n-X importtime, nmbc {name} (after): {total:.2f} s of imports; heavy "
+                      f"packages: {', '.join(heavy) or 'none'}; largest:")  # fmt: skip
+                for t, mod in top:
+                    print(f"  {t:6.3f} s  {mod}")
 
 
-def _importtime(name: str, args: list[str], cache: Path) -> None:
+HEAVY = ("numpy", "pydantic", "scipy", "numba", "pylsl", "matplotlib", "opensim")
+
+
+def _importtime(args: list[str], cache: Path) -> tuple[float, list[tuple[float, str]], list[str]]:
+    """(s of imports, the 8 largest top-level imports (s, module), heavy packages imported)."""
     cmd = [sys.executable, "-X", "importtime", "-c", "from nmbc.cli.app import main; main()",
            *args]  # fmt: skip
     res = subprocess.run(cmd, env=_env(AFTER, cache), capture_output=True, text=True)
     top = []  # (cumulative s, module) of the imports made directly (not nested in another)
+    heavy: set[str] = set()
     for line in res.stderr.splitlines():
         parts = line.split("|")
         if not line.startswith("import time:") or len(parts) != 3 or "cumulative" in line:
             continue
+        if parts[2].strip().split(".")[0] in HEAVY:
+            heavy.add(parts[2].strip().split(".")[0])
         if parts[2].startswith("  "):
             continue  # nested: counted in its importer's cumulative time
         top.append((int(parts[1]) / 1e6, parts[2].strip()))
     total = sum(t for t, _ in top)
-    print(f"\n-X importtime, nmbc {name}: {total:.2f} s of imports; largest:")
-    for t, mod in sorted(top, reverse=True)[:8]:
-        print(f"  {t:6.3f} s  {mod}")
+    return total, sorted(top, reverse=True)[:8], sorted(heavy, key=HEAVY.index)
 
 
 # ---- the first run: an empty numba cache ---------------------------------------------------
@@ -267,7 +287,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--before", type=Path, help="source tree to compare with (e.g. main's src)")
     p.add_argument("--repeat", type=int, default=7)
-    p.add_argument("--importtime", action="store_true")
+    p.add_argument("--no-importtime", action="store_true", help="skip the -X importtime runs")
     p.add_argument("--cold", action="store_true", help="first run: empty numba cache")
     p.add_argument("--no-run", action="store_true", help="skip nmbc run (needs pylsl)")
     opts = p.parse_args()
@@ -277,7 +297,7 @@ def main() -> int:
     if opts.cold:
         bench_cold(opts.before, not opts.no_run)
     else:
-        bench_warm(opts.before, opts.repeat, opts.importtime, not opts.no_run)
+        bench_warm(opts.before, opts.repeat, not opts.no_importtime, not opts.no_run)
     return 0
 
 
