@@ -134,6 +134,7 @@ def _materialize() -> None:
     with _lock:
         if _ready:
             return
+        _preload_scipy_blas()
         _install_event_listener()
         for kernel in _pending:
             kernel._dispatcher = _dispatcher_for(kernel.py_func, kernel.flags)
@@ -150,6 +151,56 @@ def _materialize() -> None:
                     ns[name] = swap[id(value)]
         _pending.clear()
         _ready = True
+
+
+def _preload_scipy_blas() -> None:
+    """Import ``scipy.linalg.cython_blas`` and ``cython_lapack`` without ``scipy.linalg``.
+
+    numba checks for BLAS when it loads its CPU target (``numba.np.arraymath`` imports
+    ``scipy.linalg.cython_blas`` at its import, and later takes BLAS/LAPACK function pointers
+    from these two modules' ``__pyx_capi__``). Importing them the ordinary way runs
+    ``scipy.linalg/__init__``, which imports all of scipy.linalg and scipy's array-API layer:
+    0.2–0.5 s of every model command's start-up on this machine, for modules no kernel uses.
+    The two extension modules need nothing from their package's ``__init__``, so they are
+    imported here under a bare stand-in package that is removed right after (under the import
+    lock, so no other thread sees it); a later ``import scipy.linalg`` is the normal, full one
+    (``tests/jit/test_lazy_kernels.py``). Without scipy, or if anything differs, nothing is
+    done and numba imports what it imports.
+    """
+    if "scipy.linalg" in sys.modules:
+        return
+    import importlib.util
+    import types
+
+    try:
+        import _imp
+
+        import scipy
+    except ImportError:
+        return
+    _imp.acquire_lock()
+    try:
+        if "scipy.linalg" in sys.modules:
+            return
+        spec = importlib.util.find_spec("scipy.linalg")
+        if spec is None or not spec.submodule_search_locations:
+            return
+        stand_in = types.ModuleType("scipy.linalg")
+        stand_in.__path__ = list(spec.submodule_search_locations)
+        sys.modules["scipy.linalg"] = stand_in
+        try:
+            importlib.import_module("scipy.linalg.cython_blas")
+            importlib.import_module("scipy.linalg.cython_lapack")
+        except Exception:  # numba imports them itself, the ordinary way
+            for name in ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack"):
+                sys.modules.pop(name, None)
+        finally:
+            if sys.modules.get("scipy.linalg") is stand_in:
+                del sys.modules["scipy.linalg"]
+            if vars(scipy).get("linalg") is stand_in:  # (not getattr: scipy imports lazily)
+                del scipy.linalg
+    finally:
+        _imp.release_lock()
 
 
 def _namespace(module: Any) -> dict[str, Any] | None:
