@@ -162,24 +162,25 @@ def _preload_scipy_blas() -> None:
     ``scipy.linalg/__init__``, which imports all of scipy.linalg and scipy's array-API layer:
     0.2–0.5 s of every model command's start-up on this machine, for modules no kernel uses.
     The two extension modules need nothing from their package's ``__init__``, so they are
-    imported here under a bare stand-in package that is removed right after (under the import
-    lock, so no other thread sees it); a later ``import scipy.linalg`` is the normal, full one
+    imported here under a bare stand-in package, removed right after. The stand-in is marked as
+    being initialised and its module lock is held meanwhile, so another thread importing
+    ``scipy.linalg`` waits and then gets the ordinary, whole package, as does any later import
     (``tests/jit/test_lazy_kernels.py``). Without scipy, or if anything differs, nothing is
     done and numba imports what it imports.
     """
     if "scipy.linalg" in sys.modules:
         return
+    import importlib.machinery
     import importlib.util
     import types
 
     try:
-        import _imp
+        from importlib._bootstrap import _ModuleLockManager  # type: ignore[attr-defined]
 
         import scipy
     except ImportError:
         return
-    _imp.acquire_lock()
-    try:
+    with _ModuleLockManager("scipy.linalg"):
         if "scipy.linalg" in sys.modules:
             return
         spec = importlib.util.find_spec("scipy.linalg")
@@ -187,6 +188,8 @@ def _preload_scipy_blas() -> None:
             return
         stand_in = types.ModuleType("scipy.linalg")
         stand_in.__path__ = list(spec.submodule_search_locations)
+        stand_in.__spec__ = importlib.machinery.ModuleSpec("scipy.linalg", None, is_package=True)
+        stand_in.__spec__._initializing = True  # others wait for the module lock, held here
         sys.modules["scipy.linalg"] = stand_in
         try:
             importlib.import_module("scipy.linalg.cython_blas")
@@ -199,8 +202,6 @@ def _preload_scipy_blas() -> None:
                 del sys.modules["scipy.linalg"]
             if vars(scipy).get("linalg") is stand_in:  # (not getattr: scipy imports lazily)
                 del scipy.linalg
-    finally:
-        _imp.release_lock()
 
 
 def _namespace(module: Any) -> dict[str, Any] | None:
