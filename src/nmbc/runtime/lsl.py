@@ -26,6 +26,7 @@ from nmbc.runtime.lsl_sink import LslSink, open_sink
 from nmbc.runtime.lsl_source import LslSource, SourceEvent, open_source
 from nmbc.runtime.lsl_streams import (
     SAME_NAME_WAIT_S,
+    BackgroundResolve,
     ChannelInfo,
     StreamDescription,
     angle_scale,
@@ -37,6 +38,7 @@ from nmbc.runtime.lsl_streams import (
 
 __all__ = [
     "SAME_NAME_WAIT_S",
+    "BackgroundResolve",
     "ChannelInfo",
     "LslSink",
     "LslSource",

@@ -413,9 +413,13 @@ def open_source(
     source_id_option: str | None = None,
     info: Any = None,
 ) -> LslSource:
-    """Resolve a stream by name and type and open it as an :class:`LslSource` (``info``: the
-    stream's ``StreamInfo`` if already resolved, by :func:`resolve_stream` with these
-    arguments)."""
+    """Resolve a stream by name and type and open it as an :class:`LslSource`.
+
+    ``info``: the stream's ``StreamInfo`` if it is already resolved with these arguments, or a
+    function that returns it (:meth:`BackgroundResolve.result`, waited for here).
+    """
+    if callable(info):
+        info = info()
     if info is None:
         info = resolve_stream(
             name,

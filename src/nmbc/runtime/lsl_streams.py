@@ -12,8 +12,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from nmbc import __version__
 from nmbc.errors import ConfigError, require
@@ -243,3 +245,31 @@ def make_stream_info(
         for k, v in extra.items():
             node.append_child_value(k, str(v))
     return info
+
+
+class BackgroundResolve:
+    """:func:`resolve_stream` in a daemon thread, started now; :meth:`result` waits for it and
+    returns the stream's info or raises its error. ``nmbc run`` resolves its streams so while
+    the model loads (each resolve waits :data:`SAME_NAME_WAIT_S` for a second outlet of the
+    name); a daemon thread, so that a run failing before it needs the streams does not wait
+    for the resolve's timeout at exit."""
+
+    def __init__(self, name: str, stream_type: str | None = None, **kw: Any) -> None:
+        self._out: list[Any] = []
+        self._error: list[BaseException] = []
+
+        def work() -> None:
+            try:
+                self._out.append(resolve_stream(name, stream_type, **kw))
+            except BaseException as exc:  # handed to result()
+                self._error.append(exc)
+
+        self._thread = threading.Thread(target=work, name=f"resolve {name}", daemon=True)
+        self._thread.start()
+
+    def result(self) -> Any:
+        """The ``StreamInfo`` (waits for the resolve; raises its error)."""
+        self._thread.join()
+        if self._error:
+            raise self._error[0]
+        return self._out[0]

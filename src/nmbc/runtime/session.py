@@ -22,13 +22,13 @@ import logging
 import math
 import platform
 import sys
-import threading
 from collections.abc import Mapping, Sequence
 from os import PathLike
 from pathlib import Path
 from typing import Any
 
 from nmbc.errors import ConfigError
+from nmbc.runtime import actuator as actuator_mod
 from nmbc.runtime import lsl, stages
 from nmbc.runtime import online as online_mod
 from nmbc.runtime.clock import MonotonicClock, realtime_priority
@@ -340,10 +340,8 @@ class Session:
         safety = self.safety_config
         assert safety is not None
         period = 1.0 / self.rate_hz
-        # Finding the streams waits on the network (SAME_NAME_WAIT_S per stream, to see a second
-        # outlet of the same name): that runs beside the model's loading; the results (or
-        # errors) are taken in _open_sources, after the stages, in the same order as before.
-        self._resolving = self._resolve_in_background()
+        # The streams are found while the model loads; _open_sources takes results or errors.
+        self._resolving = {k: lsl.BackgroundResolve(**a) for k, a in self._stream_args().items()}
         # The stages first: without them there is nothing to run.
         subj = self._subject()
         aux_inputs = self.aux_inputs
@@ -394,10 +392,7 @@ class Session:
             assistance = online_mod.TransparentAssistance(assistance, model, self.calibrator)
         act = self.actuator
         if act is None and self.simulate_actuator:
-            # here: the controller design imports scipy (a second at start-up otherwise)
-            from nmbc.runtime.actuator import build_actuator
-
-            act = build_actuator(
+            act = actuator_mod.build_actuator(
                 dofs, period=period, config=self.actuator_config, design=self.controller_design
             )
         emg, angles = self._open_sources(model, dofs if act is not None else ())
@@ -455,55 +450,32 @@ class Session:
         args.setdefault("jump_limit_nm", safety.estimate_jump_nm)
         return args
 
-    def _resolve_in_background(self) -> dict[str, _Resolve]:
+    def _stream_args(self) -> dict[str, dict[str, Any]]:
+        """``resolve_stream``'s arguments for the EMG and the angle stream (none if given)."""
         if self.sources is not None:
             return {}
-        emg = _Resolve(
-            str(self.emg_stream),
-            "EMG",
-            source_id=self.emg_source_id,
-            timeout=self.resolve_timeout,
-            source_id_option=self._n("emg_source_id"),
-        )
-        angles = _Resolve(
-            str(self.angle_stream),
-            self.angle_type or None,
-            source_id=self.angle_source_id,
-            timeout=self.resolve_timeout,
-            source_id_option=self._n("angle_source_id"),
-        )
-        return {"emg": emg, "angles": angles}
+        t, n = self.resolve_timeout, self._n
+        return {
+            "emg": dict(name=str(self.emg_stream), stream_type="EMG", timeout=t,
+                        source_id=self.emg_source_id, source_id_option=n("emg_source_id")),
+            "angles": dict(name=str(self.angle_stream), stream_type=self.angle_type or None,
+                           timeout=t, source_id=self.angle_source_id,
+                           source_id_option=n("angle_source_id")),
+        }  # fmt: skip
 
     def _open_sources(self, model: Any, act_dofs: tuple[str, ...]) -> tuple[Any, Any]:
         if self.sources is not None:
             return self.sources
-        resolving = getattr(self, "_resolving", None) or self._resolve_in_background()
+        args, resolving = self._stream_args(), self._resolving  # (started by _build)
         log.info("resolving the EMG stream %s", self.emg_stream)
-        emg = lsl.open_source(
-            str(self.emg_stream),
-            stream_type="EMG",
-            channel_names=model.channel_names,
-            mapping=self.emg_map,
-            kind="emg",
-            timeout=self.resolve_timeout,
-            source_id=self.emg_source_id,
-            source_id_option=self._n("emg_source_id"),
-            info=resolving["emg"].result(),
-        )
+        emg = lsl.open_source(**args["emg"], channel_names=model.channel_names, kind="emg",
+                              mapping=self.emg_map, info=resolving["emg"].result)  # fmt: skip
         self._opened.append(emg)
         coords = tuple(dict.fromkeys([*model.coordinate_names, *act_dofs]))
-        angles = lsl.open_source(
-            str(self.angle_stream),
-            stream_type=self.angle_type or None,
-            channel_names=coords,
-            mapping=self.angle_map,
-            kind="angles",
-            angle_units=None if self.angle_units == "auto" else self.angle_units,
-            timeout=self.resolve_timeout,
-            source_id=self.angle_source_id,
-            source_id_option=self._n("angle_source_id"),
-            info=resolving["angles"].result(),
-        )
+        units = None if self.angle_units == "auto" else self.angle_units
+        angles = lsl.open_source(**args["angles"], channel_names=coords, mapping=self.angle_map,
+                                 kind="angles", angle_units=units,
+                                 info=resolving["angles"].result)  # fmt: skip
         self._opened.append(angles)
         return emg, angles
 
@@ -626,28 +598,3 @@ class Session:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class _Resolve:
-    """:func:`~nmbc.runtime.lsl.resolve_stream` in a daemon thread; :meth:`result` waits for
-    it and returns the stream's info or raises its error (a daemon thread: a run that fails
-    before it needs the streams does not wait for the resolve's timeout at exit)."""
-
-    def __init__(self, name: str, stream_type: str | None, **kw: Any) -> None:
-        self._out: list[Any] = []
-        self._error: list[BaseException] = []
-
-        def work() -> None:
-            try:
-                self._out.append(lsl.resolve_stream(name, stream_type, **kw))
-            except BaseException as exc:  # handed to result()
-                self._error.append(exc)
-
-        self._thread = threading.Thread(target=work, name=f"resolve {name}", daemon=True)
-        self._thread.start()
-
-    def result(self) -> Any:
-        self._thread.join()
-        if self._error:
-            raise self._error[0]
-        return self._out[0]
