@@ -340,10 +340,10 @@ class Session:
         safety = self.safety_config
         assert safety is not None
         period = 1.0 / self.rate_hz
-        # The streams are found while the model loads; _open_sources takes results or errors.
-        self._resolving = {k: lsl.BackgroundResolve(**a) for k, a in self._stream_args().items()}
-        # The stages first: without them there is nothing to run.
+        # The stages first: without them there is nothing to run. A valid subject, then the
+        # streams are found while the model loads (_open_sources takes results or errors).
         subj = self._subject()
+        self._resolving = {k: lsl.BackgroundResolve(**a) for k, a in self._stream_args().items()}
         aux_inputs = self.aux_inputs
         if self.online is not None:
             model, self.calibrator, aux = online_mod.build_online_calibration(
