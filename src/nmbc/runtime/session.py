@@ -340,8 +340,10 @@ class Session:
         safety = self.safety_config
         assert safety is not None
         period = 1.0 / self.rate_hz
-        # The stages first: without them there is nothing to run.
+        # The stages first: without them there is nothing to run. A valid subject, then the
+        # streams are found while the model loads (_open_sources takes results or errors).
         subj = self._subject()
+        self._resolving = {k: lsl.BackgroundResolve(**a) for k, a in self._stream_args().items()}
         aux_inputs = self.aux_inputs
         if self.online is not None:
             model, self.calibrator, aux = online_mod.build_online_calibration(
@@ -448,33 +450,32 @@ class Session:
         args.setdefault("jump_limit_nm", safety.estimate_jump_nm)
         return args
 
+    def _stream_args(self) -> dict[str, dict[str, Any]]:
+        """``resolve_stream``'s arguments for the EMG and the angle stream (none if given)."""
+        if self.sources is not None:
+            return {}
+        t, n = self.resolve_timeout, self._n
+        return {
+            "emg": dict(name=str(self.emg_stream), stream_type="EMG", timeout=t,
+                        source_id=self.emg_source_id, source_id_option=n("emg_source_id")),
+            "angles": dict(name=str(self.angle_stream), stream_type=self.angle_type or None,
+                           timeout=t, source_id=self.angle_source_id,
+                           source_id_option=n("angle_source_id")),
+        }  # fmt: skip
+
     def _open_sources(self, model: Any, act_dofs: tuple[str, ...]) -> tuple[Any, Any]:
         if self.sources is not None:
             return self.sources
+        args, resolving = self._stream_args(), self._resolving  # (started by _build)
         log.info("resolving the EMG stream %s", self.emg_stream)
-        emg = lsl.open_source(
-            str(self.emg_stream),
-            stream_type="EMG",
-            channel_names=model.channel_names,
-            mapping=self.emg_map,
-            kind="emg",
-            timeout=self.resolve_timeout,
-            source_id=self.emg_source_id,
-            source_id_option=self._n("emg_source_id"),
-        )
+        emg = lsl.open_source(**args["emg"], channel_names=model.channel_names, kind="emg",
+                              mapping=self.emg_map, info=resolving["emg"].result)  # fmt: skip
         self._opened.append(emg)
         coords = tuple(dict.fromkeys([*model.coordinate_names, *act_dofs]))
-        angles = lsl.open_source(
-            str(self.angle_stream),
-            stream_type=self.angle_type or None,
-            channel_names=coords,
-            mapping=self.angle_map,
-            kind="angles",
-            angle_units=None if self.angle_units == "auto" else self.angle_units,
-            timeout=self.resolve_timeout,
-            source_id=self.angle_source_id,
-            source_id_option=self._n("angle_source_id"),
-        )
+        units = None if self.angle_units == "auto" else self.angle_units
+        angles = lsl.open_source(**args["angles"], channel_names=coords, mapping=self.angle_map,
+                                 kind="angles", angle_units=units,
+                                 info=resolving["angles"].result)  # fmt: skip
         self._opened.append(angles)
         return emg, angles
 
