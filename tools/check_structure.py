@@ -71,7 +71,6 @@ KERNELS_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.calibration._kernels", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
     ("nmbc.runtime._command", "nmbc.model._kernels"): "runtime18",
-    ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
     (
         "nmbc.runtime._kernels",
         "nmbc.control._kernels",
@@ -85,11 +84,9 @@ LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.calibration._kernels", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration.objective", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.calibration.objective", "nmbc.calibration._kernels"): "model step helper",
-    ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper: model/_layout.py",
     ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper: model/_layout.py",
     ("nmbc.muscle.activation", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.muscle.mtu", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.runtime._command", "nmbc.muscle._kernels"): "runtime18",
 }
 
 

@@ -43,9 +43,10 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 
 
 def _kernel_files() -> tuple[Path, ...]:
-    """Every file whose source compiled code depends on: each ``_kernels.py``, the command loop,
+    """Every file whose source compiled code depends on: each ``_kernels.py`` and ``_layout.py``,
+    the command loop,
     and the files that decide how kernels are compiled and cached."""
-    files = set(PACKAGE_DIR.glob("**/_kernels.py"))
+    files = set(PACKAGE_DIR.glob("**/_kernels.py")) | set(PACKAGE_DIR.glob("**/_layout.py"))
     files |= {PACKAGE_DIR / "runtime" / "_command.py", PACKAGE_DIR / "_numba.py", Path(__file__)}
     return tuple(sorted(p.resolve() for p in files if p.is_file()))
 
@@ -77,7 +78,8 @@ def _check_covered(source: str) -> None:
     if PACKAGE_DIR in path.parents and path not in KERNEL_FILES:
         # A kernel in a file the stamp does not cover could go stale again: refuse it.
         raise RuntimeError(
-            f"{path}: nmbc kernels live in '_kernels.py' files (or runtime/_command.py); "
+            f"{path}: nmbc kernels live in '_kernels.py' or '_layout.py' files (or "
+            "runtime/_command.py); "
             "a kernel elsewhere would escape nmbc._cache's stamp (add the file to _kernel_files)"
         )
 

@@ -2,7 +2,7 @@
 
 The references are ``sys.modules`` (numba imported or not) and object identity: after the first
 call every module global that named a kernel, in its own module and in the modules that
-imported it (``from ... import _model_step_packed``), is the one numba dispatcher, so that
+imported it (``from ... import _model_step``), is the one numba dispatcher, so that
 compiled callers resolve their callees as numba expects.
 """
 
@@ -30,7 +30,7 @@ kern._activation(0.5, -1.0)  # the first call of any kernel
 from numba.core.registry import CPUDispatcher
 after = {
     "numba": "numba" in sys.modules, "loaded": _numba.numba_loaded(),
-    "same_step": mk._model_step_packed is kern._model_step_packed,
+    "same_step": mk._model_step is kern._model_step,
     "same_frame": cmdk._model_frame is mk._frame,
     "dispatchers": all(isinstance(getattr(m, n), CPUDispatcher) for m, n in
                        [(mk, "_frame"), (kern, "_model_step"), (cmdk, "command_loop"),

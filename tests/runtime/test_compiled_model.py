@@ -61,7 +61,7 @@ class _Kernel:
         self.dof_idx = np.array([model.dof_names.index(d) for d in commanded], dtype=np.int64)
         self.model = shm.ModelParts(
             *parts["geometry"], parts["out_of_range"], parts["floats"], parts["ints"],
-            self.dof_idx,
+            parts["torques"], self.dof_idx,
         )  # fmt: skip
         self.scratch = (np.zeros(self.n_ch), np.zeros(self.n_c), np.zeros(1))
         self.last = np.zeros(self.nd)

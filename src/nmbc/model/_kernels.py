@@ -1,7 +1,9 @@
 """The model's fused streaming kernels: geometry and muscles of one frame in one compiled call.
 
-``_frame`` calls the geometry's per-pose kernel (``nmbc.geometry.kernels.evaluate_pose``, the
-contract of ``docs/architecture.md``) and then :func:`nmbc.muscle._kernels._model_step_packed`.
+:func:`_model_step_packed` is a frame of the whole model on its packed buffers, read by name
+(:func:`nmbc.model._layout.unpack`). ``_frame`` calls the geometry's per-pose kernel
+(``nmbc.geometry.kernels.evaluate_pose``, the contract of ``docs/architecture.md``) and then
+:func:`_model_step_packed`.
 ``_ensemble_frame`` does the same for every member of an ensemble (the geometry evaluated once,
 members' packed buffers back to back in two arrays) and the band of :mod:`nmbc.model.band`.
 
@@ -17,9 +19,12 @@ import numpy as np
 
 from nmbc._numba import jit
 from nmbc.geometry.kernels import evaluate_pose
-from nmbc.muscle._kernels import H_F_L, H_F_R, H_F_TQ, H_NC, H_NDOF, H_NGEO, _model_step_packed
+from nmbc.model._layout import unpack
+from nmbc.muscle._kernels import _model_step
 
-__all__ = ["BAND_DOF", "MEMBER_SLICE", "RESIDUAL_BIN", "_ensemble_frame", "_frame"]
+__all__ = [
+    "BAND_DOF", "MEMBER_SLICE", "RESIDUAL_BIN", "_ensemble_frame", "_frame", "_model_step_packed",
+]  # fmt: skip
 
 #: One row per ensemble member: where its packed buffers lie in the ensemble's float and int
 #: arrays (``[start, stop)``) and its committed time (s, advanced by ``_ensemble_frame``).
@@ -40,6 +45,21 @@ BAND_DOF = np.dtype(
 )
 
 
+# Inlined (numba IR) into its callers (_frame, _ensemble_frame): a call level less means one
+# compilation less of _model_step's code inside theirs (numba optimises and compiles a callee's
+# linked module again in each caller).
+@jit(inline="always", error_model="numpy")
+def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
+    """:func:`nmbc.muscle._kernels._model_step` on the packed buffers ``fb``/``ib``
+    (:mod:`nmbc.model._layout`); returns the number of muscles with a non-zero status."""
+    b = unpack(fb, ib)
+    return _model_step(exc, b.inv_mvc, b.clip[0], b.weights, b.lengths, b.moment_arms,
+                       b.geometry_index, b.dof_coord, b.dof_mask, dt, t_now, b.params,
+                       b.options, b.settings, b.curve_x, b.curve_coeffs, b.curve_sizes, b.state,
+                       b.ring, b.hist_u, b.hist_t, b.trace_t, b.trace_l, b.scratch, b.new_state,
+                       b.torques, b.out, do_commit, b.floor)  # fmt: skip
+
+
 @jit(error_model="numpy")
 def _frame(q, exc, dt, t_now, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oor, fb, ib,
            do_commit):  # fmt: skip
@@ -49,13 +69,9 @@ def _frame(q, exc, dt, t_now, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oor,
     gives ``evaluate_pose`` the signature the offline geometry compiles, so one compiled
     (cached) version serves both.
     """
-    ngeo = ib[H_NGEO]
-    nc = ib[H_NC]
-    o = ib[H_F_L]
-    lengths = fb[o : o + ngeo]
-    o = ib[H_F_R]
-    ma = fb[o : o + ngeo * nc].reshape((ngeo, nc))
-    n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, lengths, ma, oor)
+    b = unpack(fb, ib)
+    n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, b.lengths,
+                          b.moment_arms, oor)  # fmt: skip
     n_bad = _model_step_packed(exc, dt, t_now, fb, ib, do_commit)
     return n_bad, n_out
 
@@ -66,8 +82,8 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
     """Every member one committed frame at pose ``q``, then the band; returns (n_failed, n_out).
 
     ``members`` (:data:`MEMBER_SLICE`) locates each member's packed buffers in ``fb``/``ib``
-    (the layout of :func:`nmbc.muscle._kernels._model_step_packed`, offsets relative to the
-    slice) and holds its time. The members share the geometry (same geometry rows), so the
+    (the layout of :mod:`nmbc.model._layout`, offsets relative to the slice) and holds its
+    time. The members share the geometry (same geometry rows), so the
     pose is evaluated once, into the first member's lengths and moment arms, and copied to the
     others'. ``torques`` ``(n_members, n_dofs)`` receives each member's torque (N·m).
 
@@ -80,15 +96,10 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
     """
     n = members.shape[0]
     first = members[0]
-    f0 = fb[first.f_start : first.f_stop]
-    i0 = ib[first.i_start : first.i_stop]
-    ngeo = i0[H_NGEO]
-    nc = i0[H_NC]
-    ndof = i0[H_NDOF]
-    o_l = i0[H_F_L]
-    o_r = i0[H_F_R]
-    n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, f0[o_l : o_l + ngeo],
-                          f0[o_r : o_r + ngeo * nc].reshape((ngeo, nc)), oor)  # fmt: skip
+    b0 = unpack(fb[first.f_start : first.f_stop], ib[first.i_start : first.i_stop])
+    ndof = b0.torques.shape[0]
+    n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, b0.lengths,
+                          b0.moment_arms, oor)  # fmt: skip
     n_bad = 0
     # A computed bool, not the literal True: a literal would compile _model_step a second time.
     commit = n > 0
@@ -96,19 +107,15 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
         m = members[k]
         f = fb[m.f_start : m.f_stop]
         i = ib[m.i_start : m.i_stop]
+        b = unpack(f, i)
         if k > 0:
-            o = i[H_F_L]
-            for g in range(ngeo):
-                f[o + g] = f0[o_l + g]
-            o = i[H_F_R]
-            for g in range(ngeo * nc):
-                f[o + g] = f0[o_r + g]
+            b.lengths[:] = b0.lengths
+            b.moment_arms[:] = b0.moment_arms
         t_now = m.time + dt
         n_bad += _model_step_packed(exc, dt, t_now, f, i, commit)
         m.time = t_now
-        o = i[H_F_TQ]
         for j in range(ndof):
-            torques[k, j] = f[o + j]
+            torques[k, j] = b.torques[j]
     for j in range(ndof):
         acc = 0.0
         for k in range(n):

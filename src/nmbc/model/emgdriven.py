@@ -42,6 +42,7 @@ from nmbc.errors import ConfigError, DataError, EquilibriumError
 from nmbc.io.plausibility import check_excitations, check_tendon_slack
 from nmbc.io.sto import Table, write_table
 from nmbc.io.trial import Signals, Trial
+from nmbc.model import _layout as layout
 from nmbc.model.subject import Subject, load_subject
 from nmbc.muscle import _kernels as kern
 from nmbc.muscle.curves import CurveSet
@@ -831,56 +832,32 @@ class ModelStepper:
         clip = (1 if emg.below_zero == "clip" else 0) | (2 if emg.above_one == "clip" else 0)
         if emg.floor_rise is not None:
             clip |= 4
-        # Every block lives in one float and one int buffer (see _model_step_packed); the
+        # Every block lives in one float and one int buffer (nmbc.model._layout); the
         # attributes below are views on them.
-        fblocks = [
-            (kern.H_F_INVMVC, (n_in,)), (kern.H_F_W, (n_m, n_in)), (kern.H_F_P, self._P.shape),
-            (kern.H_F_SETS, self._sets.shape), (kern.H_F_BX, self._bx.shape),
-            (kern.H_F_CF, self._cf.shape), (kern.H_F_S, (kern.N_STATE, n_m)),
-            (kern.H_F_SNEW, (kern.N_STATE, n_m)), (kern.H_F_HU, (n_m, size)),
-            (kern.H_F_HT, (size,)), (kern.H_F_TRT, (kern.TRACE_SIZE,)),
-            (kern.H_F_TRL, (n_m, kern.TRACE_SIZE)), (kern.H_F_SCR, (6, kern.TRACE_SIZE)),
-            (kern.H_F_OUT, (kern.N_OUT, n_m)), (kern.H_F_TQ, (n_dof,)), (kern.H_F_L, (n_geo,)),
-            (kern.H_F_R, (n_geo, n_c)), (kern.H_F_FLOOR, (6, n_in)),  # n_in: as H_NCH
-        ]  # fmt: skip
-        iblocks = [
-            (kern.H_I_OPTS, self._opts.shape), (kern.H_I_SZ, self._sz.shape),
-            (kern.H_I_GIDX, (n_m,)), (kern.H_I_DOF, (n_dof,)), (kern.H_I_MASK, (n_m, n_dof)),
-            (kern.H_I_RING, (kern.N_RING,)), (kern.H_I_CLIP, (1,)),
-        ]  # fmt: skip
-        header = np.zeros(kern.N_HEADER, dtype=np.int64)
-        header[[kern.H_M, kern.H_NCH, kern.H_NDOF, kern.H_K, kern.H_NB, kern.H_NGEO, kern.H_NC]] = (
-            n_m, n_in, n_dof, size, nb, n_geo, n_c,
-        )  # fmt: skip
-        n_f = sum(int(np.prod(shape)) for _, shape in fblocks)
-        n_i = kern.N_HEADER + sum(int(np.prod(shape)) for _, shape in iblocks)
-        off = 0
-        for key, shape in fblocks:
-            header[key] = off
-            off += int(np.prod(shape))
-        off = kern.N_HEADER
-        for key, shape in iblocks:
-            header[key] = off
-            off += int(np.prod(shape))
-        self._blocks = (*fblocks, *iblocks)
-        self._float_keys = frozenset(key for key, _ in fblocks)
-        F = np.zeros(n_f)
-        I = np.zeros(n_i, dtype=np.int64)  # noqa: E741 - the packed int buffer, as in _kernels
-        I[: kern.N_HEADER] = header
-        self._bind(F, I)
-        views = self._views
-        views[kern.H_F_INVMVC][:] = inv_in
-        views[kern.H_F_W][:] = W_in
-        views[kern.H_F_P][:] = self._P
-        views[kern.H_F_SETS][:] = self._sets
-        views[kern.H_F_BX][:] = self._bx
-        views[kern.H_F_CF][:] = self._cf
-        views[kern.H_I_OPTS][:] = self._opts
-        views[kern.H_I_SZ][:] = self._sz
-        views[kern.H_I_GIDX][:] = model._gidx
-        views[kern.H_I_DOF][:] = model._dof_coord
-        views[kern.H_I_MASK][:] = model.subject.dof_mask()
-        views[kern.H_I_CLIP][0] = clip
+        sizes = np.zeros((), dtype=layout.SIZES)[()]
+        for name, value in (
+            ("muscles", n_m), ("inputs", n_in), ("dofs", n_dof), ("history", size),
+            ("breaks", nb), ("geometry_muscles", n_geo), ("coordinates", n_c),
+            ("params", self._P.shape[0]), ("settings", self._sets.shape[0]),
+            ("options", self._opts.shape[0]), ("state_rows", kern.N_STATE),
+            ("out_rows", kern.N_OUT), ("ring", kern.N_RING), ("trace", kern.TRACE_SIZE),
+        ):  # fmt: skip
+            sizes[name] = value
+        self._bind(*layout.allocate(sizes))
+        buf = self._buf
+        for name, value in (
+            ("inv_mvc", inv_in), ("weights", W_in), ("params", self._P),
+            ("settings", self._sets), ("curve_x", self._bx), ("curve_coeffs", self._cf),
+            ("options", self._opts), ("curve_sizes", self._sz),
+            ("geometry_index", model._gidx), ("dof_coord", model._dof_coord),
+            ("dof_mask", model.subject.dof_mask()), ("clip", clip),
+        ):  # fmt: skip
+            block = getattr(buf, name)
+            if np.ndim(value) and np.shape(value) != block.shape:
+                raise ConfigError(  # a packing bug, never the user's input
+                    f"model buffer {name}: shape {np.shape(value)}, layout {block.shape}"
+                )
+            block[...] = value
         self._floor_on = emg.floor_rise is not None
         self._floor[0] = np.nan  # no committed frame yet: the first one starts the floor
         self._floor[2] = 0.0 if emg.floor_rise is None else float(emg.floor_rise)
@@ -903,26 +880,21 @@ class ModelStepper:
 
     def _bind(self, F: np.ndarray, I: np.ndarray) -> None:  # noqa: E741
         """Make ``F``/``I`` this stepper's packed buffers and every block attribute a view on
-        them (the layout is the header at the start of ``I``)."""
+        them (:func:`nmbc.model._layout.views`)."""
         self._F, self._I = F, I
-        views: dict[int, np.ndarray] = {}
-        for key, shape in self._blocks:
-            buf = F if key in self._float_keys else I
-            o = int(I[key])
-            views[key] = buf[o : o + int(np.prod(shape))].reshape(shape)
-        self._views = views
-        self._floor = views[kern.H_F_FLOOR]
-        self._S = views[kern.H_F_S]
-        self._S_new = views[kern.H_F_SNEW]
-        self._ring = views[kern.H_I_RING]
-        self._hist_u = views[kern.H_F_HU]
-        self._hist_t = views[kern.H_F_HT]
-        self._tr_t = views[kern.H_F_TRT]
-        self._tr_l = views[kern.H_F_TRL]
-        self._out = views[kern.H_F_OUT]
-        self._torque = views[kern.H_F_TQ]
-        self._L = views[kern.H_F_L]
-        self._R = views[kern.H_F_R]
+        self._buf = buf = layout.views(F, I)
+        self._floor = buf.floor
+        self._S = buf.state
+        self._S_new = buf.new_state
+        self._ring = buf.ring
+        self._hist_u = buf.hist_u
+        self._hist_t = buf.hist_t
+        self._tr_t = buf.trace_t
+        self._tr_l = buf.trace_l
+        self._out = buf.out
+        self._torque = buf.torques
+        self._L = buf.lengths
+        self._R = buf.moment_arms
 
     @property
     def buffer_sizes(self) -> tuple[int, int]:
@@ -993,7 +965,9 @@ class ModelStepper:
             self.n_out_of_range = n_out
         else:
             self.n_out_of_range = self._pose(q, self._L, self._R)
-            n_bad = kern._model_step_packed(exc, dt, t_now, self._F, self._I, commit)
+            from nmbc.model import _kernels as mk
+
+            n_bad = mk._model_step_packed(exc, dt, t_now, self._F, self._I, commit)
         if commit:
             self._time = t_now
             self._pending = None
@@ -1007,9 +981,10 @@ class ModelStepper:
         For the runtime's compiled path (``nmbc.runtime._command``), which calls the fused
         frame kernel (``nmbc.model._kernels._frame``) on them itself: ``geometry`` (the
         per-pose kernel's five arrays), ``out_of_range``, ``floats`` and ``ints`` (the packed
-        model state), ``time`` (s, committed so far) and ``write_back(time)`` to hand the
-        committed time back afterwards. ``None`` without the fused kernel or with the
-        stiffness output (it needs the previous pose, kept in Python).
+        model state, :mod:`nmbc.model._layout`), ``torques`` (the view of ``floats`` the frame
+        writes its joint torques to, N·m), ``time`` (s, committed so far) and
+        ``write_back(time)`` to hand the committed time back afterwards. ``None`` without the
+        fused kernel or with the stiffness output (it needs the previous pose, kept in Python).
         """
         if self._fused is None or self._stiffness:
             return None
@@ -1023,6 +998,7 @@ class ModelStepper:
             "out_of_range": self._oor,
             "floats": self._F,
             "ints": self._I,
+            "torques": self._buf.torques,
             "time": self._time,
             "write_back": write_back,
         }
@@ -1105,10 +1081,10 @@ class ModelStepper:
         return out
 
     #: Blocks of the packed buffers that hold parameters (copied by :meth:`swap_subject`).
-    _PARAM_F = (kern.H_F_INVMVC, kern.H_F_W, kern.H_F_P, kern.H_F_SETS, kern.H_F_BX, kern.H_F_CF)
-    _PARAM_I = (kern.H_I_OPTS, kern.H_I_SZ, kern.H_I_CLIP)
+    _PARAM_F = ("inv_mvc", "weights", "params", "settings", "curve_x", "curve_coeffs")
+    _PARAM_I = ("options", "curve_sizes", "clip")
     #: Blocks that must agree between the two models (same muscles, DOFs and geometry rows).
-    _SAME_I = (kern.H_I_GIDX, kern.H_I_DOF, kern.H_I_MASK)
+    _SAME_I = ("geometry_index", "dof_coord", "dof_mask")
 
     def prepare_swap(self, model: EmgDrivenModel) -> ModelStepper:
         """Check ``model`` against this stepper and pack its parameters, for
@@ -1206,16 +1182,16 @@ class ModelStepper:
                     f"{int(new._opts[k])} new): swaps keep the model's options"
                 )
         for key in self._PARAM_F + self._PARAM_I + self._SAME_I:
-            if self._views[key].shape != new._views[key].shape:
+            if getattr(self._buf, key).shape != getattr(new._buf, key).shape:
                 raise ConfigError(f"swap_subject: packed block {key} has another shape")
         for key in self._SAME_I:
-            if not np.array_equal(self._views[key], new._views[key]):
+            if not np.array_equal(getattr(self._buf, key), getattr(new._buf, key)):
                 raise ConfigError("swap_subject: the DOF-muscle map or geometry rows differ")
 
     def _apply_swap(self, new: ModelStepper) -> None:
         model = new.model
         for key in self._PARAM_F + self._PARAM_I:
-            self._views[key][...] = new._views[key]
+            getattr(self._buf, key)[...] = getattr(new._buf, key)
         self._floor[2] = new._floor[2]
         self._floor_on = new._floor_on
         self._P, self._opts, self._sets = new._P, new._opts, new._sets

@@ -51,7 +51,6 @@ import numpy as np
 from nmbc._numba import jit
 from nmbc.control import _kernels as ck
 from nmbc.model import _kernels as mk
-from nmbc.muscle._kernels import H_F_TQ, H_NDOF
 from nmbc.runtime._kernels import _actuator_step
 
 _model_frame = mk._frame
@@ -271,9 +270,8 @@ def _model_job(sh, model, scratch, last, gettime):
     t1 = _now(gettime, ts)
     c1 = _cpu_now(gettime, ts)
     st.model_time = t_model
-    o = ib[H_F_TQ]
-    nd = ib[H_NDOF]
-    torques = fb[o : o + nd]
+    torques = model.torques
+    nd = torques.shape[0]
     gate, has_last = estimate_gate(torques, last, st.has_last != 0, sh.settings[0].jump)
     st.has_last = 1 if has_last else 0
     out = sh.results[slot]
@@ -377,7 +375,7 @@ def command_loop(sh, assistance, actuator, model, io):
     # a frame's excitations, angles and step (0 until a frame was stepped: nothing to warm
     # up on before)
     scratch = (np.zeros(max(cfg.n_channels, 1)), np.zeros(max(n_c, 1)), np.zeros(1))
-    last = np.zeros(max(model.ints[H_NDOF], 1)) if has_model else np.zeros(1)
+    last = np.zeros(max(model.torques.shape[0], 1)) if has_model else np.zeros(1)
     margin = cfg.model_margin
     last_warm = -math.inf
     n = cmd.shape[0]

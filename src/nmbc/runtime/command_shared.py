@@ -155,6 +155,7 @@ class ModelParts(NamedTuple):
     out_of_range: np.ndarray
     floats: np.ndarray  # the packed model state
     ints: np.ndarray
+    torques: np.ndarray  # the view of floats a frame writes its joint torques to, N·m
     dof_idx: np.ndarray  # model DOF of each commanded DOF
 
 

@@ -177,13 +177,13 @@ class CompiledCommandPath:
             parts_ = shm.ModelParts(
                 i1, i1.copy(), np.zeros((1, 1)), i1.copy(), np.zeros(1),
                 np.zeros(1, dtype=np.bool_), np.zeros(1),
-                np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(0, dtype=np.int64),
             )  # fmt: skip
             model = {"time": 0.0, "write_back": None}
         else:
             parts_ = shm.ModelParts(
                 *model["geometry"], model["out_of_range"], model["floats"], model["ints"],
-                np.asarray(loop._dof_idx, dtype=np.int64),
+                model["torques"], np.asarray(loop._dof_idx, dtype=np.int64),
             )  # fmt: skip
         cfg, safety = loop.config, loop.safety_config
         settings = shared.settings
