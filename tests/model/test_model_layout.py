@@ -7,6 +7,8 @@ addresses and shapes as the Python views), and the model's own packed parameters
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numba
 import numpy as np
 import pytest
@@ -85,3 +87,11 @@ def test_blocks_hold_the_models_own_arrays_and_the_frame_writes_torques_by_name(
 def test_allocate_refuses_another_record() -> None:
     with pytest.raises(TypeError, match="SIZES"):
         layout.allocate(np.zeros((), dtype=[("muscles", np.int64)])[()])
+
+
+def test_the_layout_is_in_the_kernel_cache_stamp() -> None:
+    """The kernels compile ``unpack`` into themselves: an edit of _layout.py must recompile them
+    (nmbc._cache hashes the files of KERNEL_FILES into every kernel's cache key)."""
+    from nmbc import _cache
+
+    assert Path(layout.__file__).resolve() in _cache.KERNEL_FILES

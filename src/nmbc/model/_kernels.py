@@ -45,19 +45,26 @@ BAND_DOF = np.dtype(
 )
 
 
-# Inlined (numba IR) into its callers (_frame, _ensemble_frame): a call level less means one
+# Inlined (numba IR) into their callers (_frame, _ensemble_frame): a call level less means one
 # compilation less of _model_step's code inside theirs (numba optimises and compiles a callee's
 # linked module again in each caller).
 @jit(inline="always", error_model="numpy")
-def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
-    """:func:`nmbc.muscle._kernels._model_step` on the packed buffers ``fb``/``ib``
-    (:mod:`nmbc.model._layout`); returns the number of muscles with a non-zero status."""
-    b = unpack(fb, ib)
+def _step(exc, dt, t_now, b, do_commit):
+    """:func:`nmbc.muscle._kernels._model_step` on the named blocks ``b``
+    (:class:`nmbc.model._layout.ModelBuffers`); returns the number of muscles with a non-zero
+    status."""
     return _model_step(exc, b.inv_mvc, b.clip[0], b.weights, b.lengths, b.moment_arms,
                        b.geometry_index, b.dof_coord, b.dof_mask, dt, t_now, b.params,
                        b.options, b.settings, b.curve_x, b.curve_coeffs, b.curve_sizes, b.state,
                        b.ring, b.hist_u, b.hist_t, b.trace_t, b.trace_l, b.scratch, b.new_state,
                        b.torques, b.out, do_commit, b.floor)  # fmt: skip
+
+
+@jit(inline="always", error_model="numpy")
+def _model_step_packed(exc, dt, t_now, fb, ib, do_commit):
+    """:func:`_step` on the packed buffers ``fb``/``ib`` (:mod:`nmbc.model._layout`): the
+    stepper's call without the fused geometry."""
+    return _step(exc, dt, t_now, unpack(fb, ib), do_commit)
 
 
 @jit(error_model="numpy")
@@ -72,7 +79,7 @@ def _frame(q, exc, dt, t_now, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oor,
     b = unpack(fb, ib)
     n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, b.lengths,
                           b.moment_arms, oor)  # fmt: skip
-    n_bad = _model_step_packed(exc, dt, t_now, fb, ib, do_commit)
+    n_bad = _step(exc, dt, t_now, b, do_commit)
     return n_bad, n_out
 
 
@@ -98,6 +105,7 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
     first = members[0]
     b0 = unpack(fb[first.f_start : first.f_stop], ib[first.i_start : first.i_stop])
     ndof = b0.torques.shape[0]
+    ngeo, nc = b0.moment_arms.shape
     n_out = evaluate_pose(q, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, b0.lengths,
                           b0.moment_arms, oor)  # fmt: skip
     n_bad = 0
@@ -105,14 +113,14 @@ def _ensemble_frame(q, exc, dt, g_muscles, g_axes, g_seg_f, g_seg_i, g_coefs, oo
     commit = n > 0
     for k in range(n):
         m = members[k]
-        f = fb[m.f_start : m.f_stop]
-        i = ib[m.i_start : m.i_stop]
-        b = unpack(f, i)
+        b = unpack(fb[m.f_start : m.f_stop], ib[m.i_start : m.i_stop])
         if k > 0:
-            b.lengths[:] = b0.lengths
-            b.moment_arms[:] = b0.moment_arms
+            for g in range(ngeo):
+                b.lengths[g] = b0.lengths[g]
+                for c in range(nc):
+                    b.moment_arms[g, c] = b0.moment_arms[g, c]
         t_now = m.time + dt
-        n_bad += _model_step_packed(exc, dt, t_now, f, i, commit)
+        n_bad += _step(exc, dt, t_now, b, commit)
         m.time = t_now
         for j in range(ndof):
             torques[k, j] = b.torques[j]
