@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,8 +37,6 @@ sys.path.insert(0, str(ROOT / "src"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_calibration import LOW, ceinms_subject, load  # noqa: E402
-
-TRIAL = "walk36"
 
 
 def ensemble_of(subject, n_members: int):
@@ -63,18 +59,13 @@ def ensemble_of(subject, n_members: int):
 
 
 def one_run(subject_file: Path, seconds: float) -> dict:
+    from bench_online_loop import start_replay
     from bench_runtime import platform_floor
     from nmbc.runtime.session import Session
 
     floor = platform_floor(2.0)
     tag = uuid.uuid4().hex[:8]
-    streams = {k: f"bench-ensemble-{k}-{tag}" for k in ("emg", "angles")}
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "nmbc.cli.app", "replay", str(LOW / TRIAL), "--loop",
-         "--emg-name", streams["emg"], "--angle-name", streams["angles"], "--json"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-    )  # fmt: skip
+    proc, streams = start_replay(tag)  # bench_online_loop's replay (its torque outlet unused)
     try:
         session = Session(
             subject_file, emg_stream=streams["emg"], angle_stream=streams["angles"],
@@ -99,10 +90,6 @@ def one_run(subject_file: Path, seconds: float) -> dict:
         proc.wait(timeout=10)
 
 
-def _us(d: dict, key: str, q: str) -> float:
-    return float(d.get(key, {}).get(q, math.nan))
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="loop run time per subject, s")
@@ -116,6 +103,7 @@ def main() -> int:
     except ImportError as exc:
         print(f"needs the 'stream' extra ({exc}): nothing to benchmark")
         return 0
+    from bench_online_loop import _us
     from nmbc.model.subject import save_subject
 
     print(f"{load()} before; {args.seconds:g} s per subject, walk36 over LSL, Python path")
