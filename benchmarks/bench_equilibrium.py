@@ -90,10 +90,23 @@ def count_evaluations(model, trial) -> dict:
     counts: list[int] = []
     n_calls = [0]
     res = mk._residual_k
+    res_d = getattr(mk, "_residual_d", None)  # Newton's residual and slope (this branch on)
+    newton_py = getattr(getattr(mk, "_newton_equilibrium", None), "py_func", None)
+    newton = {"tried": 0, "fell_back": 0}
 
     def counting(*args):
         n_calls[0] += 1
         return res(*args)
+
+    def counting_d(*args):
+        n_calls[0] += 1
+        return res_d(*args)
+
+    def newton_counted(*args):
+        out = newton_py(*args)
+        newton["tried"] += 1
+        newton["fell_back"] += not out[1]
+        return out
 
     elastic_py = getattr(mk._elastic_length, "py_func", mk._elastic_length)
 
@@ -104,12 +117,16 @@ def count_evaluations(model, trial) -> dict:
         return out
 
     names = ("_residual_k", "_elastic_length", "_brent_core", "_mtu_length")
+    if newton_py is not None:
+        names += ("_residual_d", "_newton_equilibrium")
     saved = {k: mk.__dict__[k] for k in names}
     mk.__dict__.update(
         _residual_k=counting, _elastic_length=elastic,
         _brent_core=getattr(saved["_brent_core"], "py_func", saved["_brent_core"]),
         _mtu_length=getattr(saved["_mtu_length"], "py_func", saved["_mtu_length"]),
     )  # fmt: skip
+    if newton_py is not None:
+        mk.__dict__.update(_residual_d=counting_d, _newton_equilibrium=newton_counted)
     roots = np.empty_like(L)
     try:
         traj = mk._muscle_trajectory.py_func
@@ -127,7 +144,8 @@ def count_evaluations(model, trial) -> dict:
     c = np.array(counts)
     return {
         "solves": int(c.size), "mean": float(c.mean()), "p50": float(np.percentile(c, 50)),
-        "p95": float(np.percentile(c, 95)), "max": int(c.max()), "L": L, "A": A,
+        "p95": float(np.percentile(c, 95)), "max": int(c.max()), "newton": newton, "L": L,
+        "A": A,
         "roots": roots, "t": t, "P": P, "opts": opts, "sets": sets, "curves": (bx, cf, sz),
     }  # fmt: skip
 

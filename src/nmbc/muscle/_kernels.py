@@ -149,6 +149,41 @@ def _pc_value_k(bx, cf, sz, row, x, k):
 
 
 @jit(inline="always", error_model="numpy")
+def _pc_value_slope_k(bx, cf, sz, row, x, k):
+    """Value and slope of the piecewise cubic at ``x`` with an interval hint ``k`` (−1: none):
+    (value, slope, interval); constant (slope 0) outside the break points, as
+    :func:`_pc_value` and :func:`_pc_slope`."""
+    n = sz[row]
+    if x <= bx[row, 0]:
+        return cf[row, 0, 0], 0.0, k
+    if x >= bx[row, n - 1]:
+        j = n - 2
+        d = bx[row, n - 1] - bx[row, j]
+        return cf[row, j, 0] + d * (cf[row, j, 1] + d * (cf[row, j, 2] + d * cf[row, j, 3])), 0.0, k
+    if k < 0 or x < bx[row, k] or x >= bx[row, k + 1]:
+        k = _pc_locate(bx, row, n, x)
+    d = x - bx[row, k]
+    c1 = cf[row, k, 1]
+    c2 = cf[row, k, 2]
+    c3 = cf[row, k, 3]
+    return cf[row, k, 0] + d * (c1 + d * (c2 + d * c3)), c1 + d * (2.0 * c2 + 3.0 * d * c3), k
+
+
+@jit(inline="always", error_model="numpy")
+def _tendon_force_slope_k(eps, tmode, bx, cf, sz, k):
+    """Normalised tendon force and its slope d/dε at strain ``eps``: (force, slope, interval
+    hint of the spline row, unchanged for the analytic curve)."""
+    if tmode == 1:
+        return _pc_value_slope_k(bx, cf, sz, C_TENDON, eps, k)
+    if eps <= 0.0:
+        return 0.0, 0.0, k
+    if eps <= TOE_STRAIN:
+        e = math.expm1(TOE_RATE * eps)
+        return TOE_SCALE * e, TOE_SCALE * TOE_RATE * (e + 1.0), k
+    return JOIN_FORCE + LINEAR_SLOPE * (eps - TOE_STRAIN), LINEAR_SLOPE, k
+
+
+@jit(inline="always", error_model="numpy")
 def _tendon_force_n(eps, tmode, bx, cf, sz):
     """Normalised tendon force at strain ``eps``."""
     if tmode == 1:
@@ -377,6 +412,102 @@ def _brent_equilibrium(lo, hi, f_lo, f_hi, xtol, maxiter, lmt, a, l_prev, dt, lo
     )  # fmt: skip
 
 
+@jit(inline="always", error_model="numpy")
+def _residual_d(length, lmt, a, l_prev, inv_dt, inv_lopt, inv_lopt_a, lts, inv_lts, h, damping,
+                inv_vl, tmode, bx, cf, sz, ka, kp, kv, kt):  # fmt: skip
+    """:func:`_residual_k` and its derivative d/d(length) (1/m): (residual, slope, ka, kp, kv,
+    kt), ``kt`` the tendon spline's interval hint. The slope is NaN where the fibre is no longer
+    than its thickness (cos α = 0: no Newton step there).
+
+    With ``l_t = lmt − l cos α`` and ``l cos α = sqrt(l² − h²)``: ``dε/dl = −inv_lts / cos α``;
+    ``d cos α / dl = sin²α / (l cos α)``; the velocity term's slope is ``inv_dt · inv_vl``
+    (0 where the velocity is clamped).
+    """
+    inv_l = 1.0 / length
+    s = h * inv_l
+    if s >= 1.0:
+        return math.nan, math.nan, ka, kp, kv, kt
+    c = math.sqrt(1.0 - s * s)
+    inv_c = 1.0 / c
+    eps = (lmt - length * c - lts) * inv_lts
+    dv = inv_dt * inv_vl
+    vt = (length - l_prev) * dv
+    if vt > 1.0:
+        vt = 1.0
+        dv = 0.0
+    elif vt < -1.0:
+        vt = -1.0
+        dv = 0.0
+    fv, dfv, kv = _pc_value_slope_k(bx, cf, sz, C_VELOCITY, vt, kv)
+    fa, dfa, ka = _pc_value_slope_k(bx, cf, sz, C_ACTIVE, length * inv_lopt_a, ka)
+    fp, dfp, kp = _pc_value_slope_k(bx, cf, sz, C_PASSIVE, length * inv_lopt, kp)
+    ft, dft, kt = _tendon_force_slope_k(eps, tmode, bx, cf, sz, kt)
+    fm = fa * fv * a + fp + damping * vt
+    dfm = (dfa * inv_lopt_a * fv + fa * dfv * dv) * a + dfp * inv_lopt + damping * dv
+    r = ft - fm * c
+    dr = -dft * inv_lts * inv_c - dfm * c - fm * s * s * inv_c * inv_l
+    return r, dr, ka, kp, kv, kt
+
+
+#: Newton steps tried from the predicted fibre length before the bracketing search and Brent.
+NEWTON_MAXITER = 8
+
+
+@jit(inline="always", error_model="numpy")
+def _newton_equilibrium(x, lo, hi, xtol, lmt, a, l_prev, inv_dt, inv_lopt, inv_lopt_a, lts,
+                        inv_lts, h, damping, inv_vl, tmode, bx, cf, sz):  # fmt: skip
+    """Newton's method on the equilibrium residual from ``x``, confined to ``(lo, hi)``.
+
+    The residual falls as the fibre lengthens where the solve is well posed; every iterate
+    must see a negative slope and stay strictly inside ``(lo, hi)`` (the bracket the
+    warm-started Brent search would start from), else it gives up (``ok`` False) and the
+    caller runs that search. A point with a known residual sign narrows ``(lo, hi)``; a step
+    leaving the narrowed interval bisects it. Converged when a step is no larger than Brent's
+    test, ``2 ε |x| + xtol / 2`` (:func:`_brent_core`); the root returned is that step's end.
+    The slope is continuous but for the velocity clamp and the slack tendon, so the error of
+    the returned root is far below ``xtol`` except within ``xtol`` of those kinks, where it is
+    at most a few ``xtol`` (the slope ratio across them).
+
+    Returns
+    -------
+    (root, ok, evaluations)
+    """
+    ka = np.int64(-1)
+    kp = ka
+    kv = ka
+    kt = ka
+    lo_known = False  # lo (hi) is an iterate with a positive (negative) residual
+    hi_known = False
+    for it in range(NEWTON_MAXITER):
+        f, df, ka, kp, kv, kt = _residual_d(x, lmt, a, l_prev, inv_dt, inv_lopt, inv_lopt_a,
+                                            lts, inv_lts, h, damping, inv_vl, tmode, bx, cf, sz,
+                                            ka, kp, kv, kt)  # fmt: skip
+        if f == 0.0:
+            return x, True, it + 1
+        if not (df < 0.0 and math.isfinite(f)):
+            return x, False, it + 1
+        if f > 0.0:
+            lo = x  # the root lies above x
+            lo_known = True
+        else:
+            hi = x
+            hi_known = True
+        d = -f / df
+        xn = x + d
+        if abs(d) <= 2.0 * EPS * abs(x) + 0.5 * xtol:
+            return (xn if lo < xn < hi else x), True, it + 1
+        if xn <= lo:
+            if not lo_known:
+                return x, False, it + 1  # toward a root below the interval
+            xn = 0.5 * (lo + hi)
+        elif xn >= hi:
+            if not hi_known:
+                return x, False, it + 1
+            xn = 0.5 * (lo + hi)
+        x = xn
+    return x, False, NEWTON_MAXITER
+
+
 @jit(error_model="numpy")
 def _trace_slope(tt, ll, n, scratch):
     """Slope at the newest of ``n`` points of the FMM spline through ``(tt, ll)`` (oldest first).
@@ -520,6 +651,14 @@ def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping,
             if b_ >= hi:
                 b_ = hi - 0.5 * half
             if lo < a_ < b_ < hi:
+                # Newton from the prediction first (3 evaluations where Brent takes 5–6); the
+                # bracketing search below only if it meets a rising residual or fails.
+                root, ok, _ = _newton_equilibrium(
+                    0.5 * (a_ + b_), lo, hi, sets[S_XTOL], lmt, a, lp, inv_dt, inv_lopt,
+                    inv_lopt_a, lts, inv_lts, h, damping, inv_vl, tmode, bx, cf, sz,
+                )  # fmt: skip
+                if ok:
+                    return root, ST_OK
                 fa_, ka, kp, kv = _residual_k(
                     a_,
                     lmt,
