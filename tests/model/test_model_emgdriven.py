@@ -314,6 +314,39 @@ def test_fused_streaming_step_with_real_geometry_matches_offline(options) -> Non
     np.testing.assert_allclose(stepper.last().forces, est.forces.values[-1], rtol=1e-10)
 
 
+def test_step_takes_any_float_array_like_without_a_second_compilation() -> None:
+    """``step`` passes contiguous float64 arrays to the compiled frame as they are and
+    converts anything else (float32, a strided column, big-endian, a list) first: the same
+    torques, and the frame kernel keeps its one compiled signature."""
+    from nmbc.model import _kernels as mk
+
+    model = _lowerleg_model(MuscleTendonOptions(tendon="elastic"))
+    n_ch, n_c = len(model.channel_names), len(model.coordinate_names)
+    t = np.arange(40) / 100.0
+    env = 0.05 + 0.3 * np.abs(np.sin(t[:, None] * 7 + np.arange(n_ch)))
+    q = np.radians(10 * np.sin(t[:, None] * 5 + np.arange(n_c)))
+    env32 = env.astype(np.float32)
+
+    def replay(make) -> np.ndarray:
+        s = model.stepper(min_dt=0.01)
+        return np.array([s.step(*make(i), np.float64(0.01)) for i in range(t.size)])
+
+    expected = replay(lambda i: (env[i], q[i]))
+    wide_env = np.repeat(env, 2, axis=1)  # every other column is env: strided rows
+    for make in (
+        lambda i: (list(env[i]), tuple(q[i])),
+        lambda i: (wide_env[i, ::2], q[i].astype(">f8")),
+    ):
+        np.testing.assert_array_equal(replay(make), expected)
+    # float32 envelopes: the torques of their float64 values
+    np.testing.assert_array_equal(
+        replay(lambda i: (env32[i], q[i])), replay(lambda i: (env32[i].astype(np.float64), q[i]))
+    )
+    assert len(mk._frame.signatures) == 1
+    with pytest.raises(DataError, match="excitations"):
+        model.stepper().step(env[0][:-1], q[0], 0.01)
+
+
 @pytest.mark.parametrize("real_geometry", [False, True], ids=["stub-geometry", "fused"])
 def test_streaming_joint_stiffness_matches_offline(real_geometry: bool) -> None:
     """The stepper's per-frame joint stiffness is the offline one (itself tested against a

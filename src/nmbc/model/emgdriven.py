@@ -778,6 +778,9 @@ class _PoseGeometry:
         return int(np.count_nonzero(np.asarray(out.out_of_range)[0]))
 
 
+_F64 = np.dtype(np.float64)
+
+
 class ModelStepper:
     """The model one frame at a time, for the real-time loop.
 
@@ -863,12 +866,20 @@ class ModelStepper:
         self._floor[2] = 0.0 if emg.floor_rise is None else float(emg.floor_rise)
         self._pose = _PoseGeometry(geo, n_c)
         self._oor = np.zeros(n_geo, dtype=np.bool_)
-        self._fused = None
-        if self._pose.kernel is not None and len(self._pose.packed) == 5:
-            from nmbc.model import _kernels as mk
+        self._frame_tail = (*self._pose.packed, self._oor, self._F, self._I)
+        from nmbc.model import _kernels as mk
 
-            if mk.evaluate_pose is self._pose.kernel:
-                self._fused = mk._frame
+        # The frame kernels; a LazyKernel (numba not imported yet) is replaced by its
+        # dispatcher at the first frame (_resolve_kernels): a call through the proxy costs
+        # ~0.3 µs of Python per frame.
+        self._packed_step = mk._model_step_packed
+        self._fused = None
+        pose = self._pose
+        if pose.kernel is not None and len(pose.packed) == 5 and mk.evaluate_pose is pose.kernel:
+            self._fused = mk._frame
+        self._resolved = False
+        self._exc_shape = (n_ch,)
+        self._q_shape = (n_c,)
         self._stiffness = stiffness
         self._q_last = np.zeros(n_c)
         self._Lk = np.zeros(n_geo)
@@ -883,6 +894,8 @@ class ModelStepper:
         them (:func:`nmbc.model._layout.views`)."""
         self._F, self._I = F, I
         self._buf = buf = layout.views(F, I)
+        if hasattr(self, "_pose"):  # the fused frame's arguments after t_now, before commit
+            self._frame_tail = (*self._pose.packed, self._oor, F, I)
         self._floor = buf.floor
         self._S = buf.state
         self._S_new = buf.new_state
@@ -945,35 +958,48 @@ class ModelStepper:
         """Order of the returned torques."""
         return self.model.dof_names
 
+    def _resolve_kernels(self) -> None:
+        """Call the frame kernels' numba dispatchers directly from now on (not the lazy
+        proxies of :mod:`nmbc._numba`, whose call imports numba: done here, once)."""
+        self._packed_step = getattr(self._packed_step, "dispatcher", self._packed_step)
+        if self._fused is not None:
+            self._fused = getattr(self._fused, "dispatcher", self._fused)
+        self._resolved = True
+
     def _run(self, excitations, angles, dt: float, commit: bool) -> int:
+        # The real-time loop's path: every Python operation here costs ~0.05-0.1 µs a frame.
         # Contiguous float64 and a float dt: any other layout or type would make numba compile
-        # the frame kernel again (seconds) the first time it is seen.
-        exc = np.ascontiguousarray(excitations, dtype=np.float64)
-        q = np.ascontiguousarray(angles, dtype=np.float64)
-        dt = float(dt)
-        if exc.shape != (self._n_channels,) or q.shape != (self._n_coords,):
+        # the frame kernel again (seconds) the first time it is seen; arrays that already are
+        # (the usual case) pass without a conversion call.
+        exc = excitations
+        if type(exc) is not np.ndarray or exc.dtype is not _F64 or not exc.flags.c_contiguous:
+            exc = np.ascontiguousarray(exc, dtype=np.float64)
+        q = angles
+        if type(q) is not np.ndarray or q.dtype is not _F64 or not q.flags.c_contiguous:
+            q = np.ascontiguousarray(q, dtype=np.float64)
+        if exc.shape != self._exc_shape or q.shape != self._q_shape:
             raise DataError(
                 f"step needs {self._n_channels} excitations and {self._n_coords} angles, got "
                 f"{exc.shape} and {q.shape}"
             )
+        dt = float(dt)
         t_now = self._time + dt
+        if not self._resolved:
+            self._resolve_kernels()
         if self._stiffness:
             self._q_last[:] = q
-        if self._fused is not None:
-            n_bad, n_out = self._fused(q, exc, dt, t_now, *self._pose.packed, self._oor, self._F,
-                                       self._I, commit)  # fmt: skip
-            self.n_out_of_range = n_out
+        fused = self._fused
+        if fused is not None:
+            n_bad, self.n_out_of_range = fused(q, exc, dt, t_now, *self._frame_tail, commit)
         else:
             self.n_out_of_range = self._pose(q, self._L, self._R)
-            from nmbc.model import _kernels as mk
-
-            n_bad = mk._model_step_packed(exc, dt, t_now, self._F, self._I, commit)
+            n_bad = self._packed_step(exc, dt, t_now, self._F, self._I, commit)
         if commit:
             self._time = t_now
             self._pending = None
         else:
             self._pending = t_now
-        return int(n_bad)
+        return n_bad  # a Python int (numba boxes its int64 result)
 
     def compiled_parts(self) -> dict[str, Any] | None:
         """The buffers compiled code steps this model on, or ``None`` if it cannot.
