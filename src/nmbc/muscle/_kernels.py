@@ -22,6 +22,14 @@ the offline trajectory calls it out of line. Callers pass non-literal arguments 
 computed ``False``) where a literal would make numba compile a second, literal-typed version.
 ``error_model="numpy"`` makes a division by zero give inf/NaN instead of raising inside a hot loop;
 non-finite results are caught and flagged.
+
+The kernels that allocate nothing are compiled without numba's reference counting (``_nrt=False``):
+with it, every array argument of an IR-inlined helper is a new reference, counted up and down
+with an atomic instruction each time the helper runs (numba's pruning pass does not remove them
+in functions of this size), which took a quarter of the streaming step's compiled time (perf).
+Such a kernel must not allocate or return an array (numba refuses ``np.empty`` there); callers
+with reference counting pass their arrays to it as usual. Callees compiled while such a kernel is
+typed inherit the setting, so every kernel they call sets it explicitly too.
 """
 
 from __future__ import annotations
@@ -259,7 +267,7 @@ def _fibre_force_n(length, v, a, lopt, lopt_a, damping, vmax, bx, cf, sz):
     return fa * fv * a + fp + damping * vt
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _residual_k(length, lmt, a, l_prev, inv_dt, inv_lopt, inv_lopt_a, lts, inv_lts, h, damping,
                 inv_vl, tmode, bx, cf, sz, ka, kp, kv):  # fmt: skip
     """Tendon force minus fibre force along the tendon, both normalised by F_max·strength.
@@ -453,7 +461,9 @@ def _residual_d(length, lmt, a, l_prev, inv_dt, inv_lopt, inv_lopt_a, lts, inv_l
 NEWTON_MAXITER = 8
 
 
-@jit(inline="always", error_model="numpy")
+# Out of line (one compilation shared by the offline and the streaming solve; the inlined
+# version made the streaming step's first compilation ~6 s longer, for no measurable speed).
+@jit(error_model="numpy", _nrt=False)
 def _newton_equilibrium(x, lo, hi, xtol, lmt, a, l_prev, inv_dt, inv_lopt, inv_lopt_a, lts,
                         inv_lts, h, damping, inv_vl, tmode, bx, cf, sz):  # fmt: skip
     """Newton's method on the equilibrium residual from ``x``, confined to ``(lo, hi)``.
@@ -508,7 +518,7 @@ def _newton_equilibrium(x, lo, hi, xtol, lmt, a, l_prev, inv_dt, inv_lopt, inv_l
     return x, False, NEWTON_MAXITER
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _trace_slope(tt, ll, n, scratch):
     """Slope at the newest of ``n`` points of the FMM spline through ``(tt, ll)`` (oldest first).
 
@@ -524,7 +534,7 @@ def _trace_slope(tt, ll, n, scratch):
     return v
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _trace_weights(tt, n, scratch, w):
     """Weights ``w[:n]`` with ``Σ w[k] l[k]`` the end slope of the FMM spline through
     ``(tt, l)`` (:func:`_trace_slope`) for any lengths ``l``.
@@ -602,7 +612,7 @@ def _stiff_length(lmt, a, lts, h, ceinms, shift):
     return math.sqrt(h * h + x * x), ST_OK
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping, ceinms, tmode,
                     sets, bx, cf, sz, tk=1.0):  # fmt: skip
     """Fibre length from the fibre-tendon force equilibrium: (length, status).
@@ -836,7 +846,7 @@ def _mtu_length(lmt, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damp
                            opts[O_TENDON_CURVE], sets, bx, cf, sz, tk)  # fmt: skip
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _mtu_output(lmt, a, length, v, status, fmax_s, lopt, lts, h, damping, opts, sets, bx, cf,
                 sz, tk=1.0):  # fmt: skip
     """Force, tendon strain, pennation and MTU stiffness given fibre length and velocity.
@@ -975,7 +985,7 @@ def _trace_table(time, offsets, out):
                 out[i, k] = w[k] if k < count else 0.0
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _table_slope(wtab, row, ll, n):
     """:func:`_trace_slope` with the weights of row ``row`` of a :func:`_trace_table` (the
     same sum, in the same order)."""
@@ -1259,7 +1269,7 @@ X_STATUS = 8
 N_OUT = 9
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, dt, t_now, P,
                 opts, sets, bx, cf, sz, S, ring, hist_u, hist_t, tr_t, tr_l, scratch, S_new,
                 out_torque, out, do_commit, floor):  # fmt: skip
@@ -1423,7 +1433,7 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
     return n_bad
 
 
-@jit(error_model="numpy")
+@jit(error_model="numpy", _nrt=False)
 def _commit(S, S_new, ring, hist_u, hist_t, tr_t, tr_l, t_now, out, trace):
     """Make the tentative state of the last :func:`_model_step` the committed one.
 
