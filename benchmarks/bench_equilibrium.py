@@ -318,6 +318,7 @@ def measure(quick: bool) -> dict:
             m_el, _ = _model(mode, "elastic", folder)
             c = count_evaluations(m_el, trial if not quick else trial.window(0, 10))
             out[f"{mode}/evals"] = {k: c[k] for k in ("solves", "mean", "p50", "p95", "max")}
+            out[f"{mode}/evals"]["newton"] = c.get("newton")
             out[f"{mode}/floor_ns"] = residual_floor(c)
             for tendon in ("stiff", "elastic"):
                 m, _ = _model(mode, tendon, folder)
@@ -346,7 +347,9 @@ ROWS = [
 def _cell(r: dict, mode: str, key: str) -> str:
     if key == "evals":
         e = r[f"{mode}/evals"]
-        return f"{e['mean']:.2f} / {e['p50']:.0f} / {e['p95']:.0f} / {e['max']}"
+        nt = e.get("newton") or {}
+        extra = f" (Newton {nt['tried']}, fell back {nt['fell_back']})" if nt.get("tried") else ""
+        return f"{e['mean']:.2f} / {e['p50']:.0f} / {e['p95']:.0f} / {e['max']}{extra}"
     if key == "floor_ns":
         return f"{r[f'{mode}/floor_ns']:.1f}"
     tendon, kind = key.split("/")[:2]
