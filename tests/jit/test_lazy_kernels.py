@@ -36,7 +36,7 @@ after = {
     "same_frame": cmdk._model_frame is mk._frame,
     "dispatchers": all(isinstance(getattr(m, n), CPUDispatcher) for m, n in
                        [(mk, "_frame"), (kern, "_model_step"), (cmdk, "command_loop"),
-                        (mk, "_model_step_packed"), (kern, "_elastic_length_inline")]),
+                        (mk, "_model_step_packed"), (kern, "_elastic_length")]),
 }
 import nmbc.emg._kernels as ek  # first imported now: a dispatcher from the start
 after["late"] = isinstance(ek._chain_block, CPUDispatcher)

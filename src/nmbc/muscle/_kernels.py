@@ -16,10 +16,11 @@ Compilation choices (measured in ``benchmarks/bench_model.py``): small leaf func
 numba's IR level (``inline="always"``), which removes call overhead that otherwise doubles the cost
 of a fibre-tendon equilibrium; the residual itself is not (inlining it at every call site made cold
 compilation take minutes). Nor is the per-unit ``_mtu_output`` (inlined, it made the streaming
-step's first compilation take ~25 s, for no measurable speed), and ``_elastic_length`` only in the
-streaming step (``_elastic_length_inline``: ~1 µs less per 14-unit frame for ~3 s more compilation);
-the offline trajectory calls it out of line. Callers pass non-literal arguments (``np.int64(-1)``, a
-computed ``False``) where a literal would make numba compile a second, literal-typed version.
+step's first compilation take ~25 s, for no measurable speed), nor ``_elastic_length`` (an inlined
+copy in the streaming step saved ~0.3 µs per 11-unit frame and ~3 s of its first compilation's
+CPU on 22 Dec; Newton's solve made the trade a bad one), nor Newton's loop. Callers pass
+non-literal arguments (``np.int64(-1)``, a computed ``False``) where a literal would make numba
+compile a second, literal-typed version.
 ``error_model="numpy"`` makes a division by zero give inf/NaN instead of raising inside a hot loop;
 non-finite results are caught and flagged.
 
@@ -825,11 +826,6 @@ def _elastic_length(lmt, a, dt, l_prev, v_prev, has_prev, lopt, lts, h, damping,
     return math.sqrt(h * h + x * x), st
 
 
-# The same function inlined into the streaming step: about 1 µs less per 14-unit frame there,
-# for ~3 s more of its (cached) first compilation; offline calls the out-of-line one.
-_elastic_length_inline = jit(inline="always", error_model="numpy")(_elastic_length.py_func)
-
-
 @jit(inline="always", error_model="numpy")
 def _mtu_length(lmt, a, dt, l_prev, v_prev, has_prev, fmax_s, lopt, lts, h, damping, opts, sets,
                 bx, cf, sz, tk=1.0):  # fmt: skip
@@ -1392,9 +1388,9 @@ def _model_step(exc, inv_mvc, clip, W, lengths, ma, gidx, dof_coord, dof_mask, d
         if opts[O_TENDON] == 0:
             length, st = _stiff_length(x, a, lts, h, ceinms, sets[S_SHIFT])
         else:
-            length, st = _elastic_length_inline(x, a, dt, l_prev, v_prev, has_prev, lopt, lts, h,
-                                                damping, ceinms, opts[O_TENDON_CURVE], sets, bx,
-                                                cf, sz, tk)  # fmt: skip
+            length, st = _elastic_length(x, a, dt, l_prev, v_prev, has_prev, lopt, lts, h,
+                                         damping, ceinms, opts[O_TENDON_CURVE], sets, bx, cf,
+                                         sz, tk)  # fmt: skip
         if ceinms:
             # Slope of the spline through the stored points and the new one (weights above).
             v = 0.0
