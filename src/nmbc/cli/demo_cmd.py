@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -29,7 +30,13 @@ def register(app: typer.Typer) -> None:
             "--full-protocol",
             help="The paper's 3 min per condition (about 5 minutes for six subjects).",
         ),
-        workers: int | None = typer.Option(None, "--workers", min=1, help="Processes."),
+        workers: int | None = typer.Option(
+            None,
+            "--workers",
+            min=1,
+            help="Processes (with --ensemble: the Dask local cluster's workers, default one "
+            "per core).",
+        ),
         seed: int = typer.Option(0, "--seed", help="Seed of everything random."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         online_calibration: bool = typer.Option(
@@ -37,6 +44,13 @@ def register(app: typer.Typer) -> None:
             "--online-calibration",
             help="Instead: each person walks transparent, is calibrated online from the "
             "session's streams, the accepted subject is swapped in, then assisted.",
+        ),
+        ensemble: int | None = typer.Option(
+            None,
+            "--ensemble",
+            help="Calibrate each person as an ensemble of N (N >= 2, on Dask) and assist "
+            "through the band, as nmbc run does; the summary gives the band's coverage of the "
+            "true torque, its width and the effective support ratio.",
         ),
     ) -> None:
         """Calibrate virtual subjects, run non-assisted and assisted walking, write the report.
@@ -69,6 +83,20 @@ def register(app: typer.Typer) -> None:
                 "session walks level, not the protocol)"
             )
             raise typer.Exit(2)
+        if ensemble is not None and online_calibration:
+            err_console.print(
+                "error: --ensemble and --online-calibration exclude each other (the online "
+                "session calibrates one parameter set at a time)"
+            )
+            raise typer.Exit(2)
+        if ensemble is not None:
+            from nmbc.virtual.ensemble import check_members
+
+            try:
+                check_members(ensemble)
+            except NmbcError as exc:
+                err_console.print(f"error: {exc}")
+                raise typer.Exit(2) from exc
         if quick:
             config = DemoConfig.quick()
         elif full_protocol:
@@ -79,7 +107,9 @@ def register(app: typer.Typer) -> None:
             config = replace(config, subjects=subjects)
         if workers is not None:
             config = replace(config, workers=workers)
-        config = replace(config, seed=seed)
+        elif ensemble is not None:  # the Dask local cluster: one worker per core, as elsewhere
+            config = replace(config, workers=os.cpu_count() or 1)
+        config = replace(config, seed=seed, ensemble=ensemble or 0)
 
         if online_calibration:
             _online_demo(output, quick, config, json_out)
@@ -88,9 +118,14 @@ def register(app: typer.Typer) -> None:
         weights = {"calibration": 0.4, "non-assisted": 0.3, "assisted": 0.3}
         done: dict[str, dict[str, float]] = {}
         out = console if not json_out else err_console
+        where = (
+            f"an ensemble of {config.ensemble} per subject on {config.workers} Dask worker(s)"
+            if config.ensemble
+            else f"{config.workers} process(es)"
+        )
         out.print(
             f"[bold]nmbc demo[/]: {config.subjects} virtual subject(s), "
-            f"{config.condition_duration:g} s per condition, {config.workers} process(es); "
+            f"{config.condition_duration:g} s per condition, {where}; "
             "everything here is simulated (see the report)."
         )
         try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +25,12 @@ from nmbc.control import ControllerDesign, load_control_config
 from nmbc.control.passivity import design_controller
 from nmbc.model.subject import save_subject
 from nmbc.virtual import experiment as ex
+from nmbc.virtual.ensemble import (
+    EnsembleHooks,
+    band_figures,
+    check_members,
+    member_strength_errors,
+)
 from nmbc.virtual.person import VirtualPerson, generic_subject, make_person
 from nmbc.virtual.protocol import Protocol, condition_label, make_protocol
 
@@ -51,9 +58,14 @@ class DemoConfig:
     max_evaluations
         Annealing budget per subject (objective evaluations).
     workers
-        Processes (one subject per process at a time).
+        Processes (one subject per process at a time); with ``ensemble``, the Dask local
+        cluster's worker processes (the subjects then run in turn, each ensemble's members on
+        the cluster).
     seed
         Seed of everything random.
+    ensemble
+        Members of each person's calibration ensemble (0: one calibration, the plain demo;
+        else at least 2: :mod:`nmbc.virtual.ensemble`).
     """
 
     subjects: int = 6
@@ -64,6 +76,7 @@ class DemoConfig:
     max_evaluations: int = 10000
     workers: int = 2
     seed: int = 0
+    ensemble: int = 0
 
     @classmethod
     def quick(cls) -> DemoConfig:
@@ -115,6 +128,7 @@ class SubjectSummary:
     truth_changes: dict[str, dict[str, float]]
     recordings: dict[str, str]
     wall_time_s: float
+    band: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dictionary."""
@@ -189,8 +203,14 @@ def run_subject(
     output: Path,
     design: ControllerDesign | None = None,
     report: Report | None = None,
+    client: Any = None,
 ) -> SubjectSummary:
-    """Calibrate virtual subject ``index`` and run both sessions; writes into ``output``."""
+    """Calibrate virtual subject ``index`` and run both sessions; writes into ``output``.
+
+    With ``config.ensemble`` the calibration is an ensemble on the Dask ``client`` (``None``:
+    a local cluster of ``config.workers`` processes for this subject) and the sessions assist
+    through the band (:mod:`nmbc.virtual.ensemble`).
+    """
     start = time.perf_counter()
     report = report or (lambda *_: None)
     generic = generic_subject()
@@ -214,8 +234,15 @@ def run_subject(
         report(name, "calibration", min(1.0, p.n_evaluations / max(1, p.max_evaluations)))
         return True
 
-    cal = Calibrator(settings, callback=on_progress).fit(start_subject, trials)
-    calibrated = cal.subject
+    ensemble_info: dict[str, Any] = {}
+    if config.ensemble:
+        fitted = _fit_ensemble(settings, start_subject, trials, config, client,
+                               lambda f: report(name, "calibration", f))  # fmt: skip
+        cal, calibrated = fitted.members[0], fitted.subject
+        ensemble_info = {k: v for k, v in fitted.summary().items() if k in _ENSEMBLE_KEYS}
+    else:
+        cal = Calibrator(settings, callback=on_progress).fit(start_subject, trials)
+        calibrated = cal.subject
     subject_dir = output / "subjects"
     subject_dir.mkdir(parents=True, exist_ok=True)
     save_subject(calibrated, subject_dir / f"{name}_calibrated.toml")
@@ -234,15 +261,18 @@ def run_subject(
     force_errors: dict[str, dict[str, float]] = {}
     mismatch = []
     limit = math.nan
+    band: dict[str, Any] | None = None
     for assisted in (False, True):
         session = "assisted" if assisted else "non-assisted"
         ratio = person.support_ratio if assisted else 0.0
         loop = ex.ClosedLoop(person, calibrated, ratio, design=design)
         limit = loop.limit
+        hooks = EnsembleHooks(calibrated) if config.ensemble else None
         res = loop.run(
             protocol,
             np.random.default_rng([config.seed, index, 2 + int(assisted)]),
             lambda f, s=session: report(name, s, f),
+            ensemble=hooks,
         )
         folder = ex.write_recording(
             output / "recordings" / f"{name}-{session}",
@@ -251,9 +281,19 @@ def run_subject(
             support_ratio=person.support_ratio,
             assisted=assisted,
             protocol=protocol,
+            info=None if hooks is None else {"ensemble_members": hooks.n_members},
         )
         recordings[session] = str(folder)
         r2[session], rmse[session], r2_oracle[session], masks = _per_condition(res, protocol)
+        if hooks is not None:
+            hooks.write(folder)
+            band = band or {
+                "members": hooks.n_members, "level": hooks.level,
+                "strictness": hooks.rule.strictness, "release_s": hooks.rule.release_s,
+                "member_strength_error_percent": member_strength_errors(
+                    person.true_subject, calibrated),
+            }  # fmt: skip
+            band[session] = band_figures(res, ratio, masks)
         peak_torque[session] = {
             label: _stance_peak(res.torque_true[m, 0]) for label, m in masks.items()
         }
@@ -298,6 +338,7 @@ def run_subject(
                 {"trial": f.trial, "dof": f.dof, "r2": f.r2, "rmse_nm": f.rmse_nm}
                 for f in cal.fits_after
             ],
+            **({"ensemble": ensemble_info} if ensemble_info else {}),
         },
         parameter_errors=_parameter_errors(person, calibrated),
         force_errors=force_errors,
@@ -313,7 +354,48 @@ def run_subject(
         truth_changes=changes,
         recordings=recordings,
         wall_time_s=time.perf_counter() - start,
+        band=band,
     )
+
+
+#: What ``summary.json`` keeps of an ensemble's calibration (``EnsembleResult.summary()``).
+_ENSEMBLE_KEYS = ("members", "seeds", "wall_time_s", "member_seconds", "cluster",
+                  "retried_members", "retried_note", "objectives", "residual_source")  # fmt: skip
+
+
+def _fit_ensemble(
+    settings: CalibrationSettings,
+    start_subject: Any,
+    trials: list[Any],
+    config: DemoConfig,
+    client: Any,
+    progress: Callable[[float], None],
+) -> Any:
+    """The person's calibration ensemble (``Calibrator.fit_ensemble``) on ``client``, or on
+    a local cluster of ``config.workers`` processes opened for it."""
+    check_members(config.ensemble)
+    done = [0]
+
+    def on_member(_index: int, _outcome: Any) -> None:
+        done[0] += 1
+        progress(done[0] / config.ensemble)
+
+    cal = Calibrator(settings)
+    if client is not None:
+        return cal.fit_ensemble(start_subject, trials, n=config.ensemble, client=client,
+                                on_member=on_member)  # fmt: skip
+    with _client(config) as (c, _info):
+        return cal.fit_ensemble(start_subject, trials, n=config.ensemble, client=c,
+                                on_member=on_member)  # fmt: skip
+
+
+def _client(config: DemoConfig) -> Any:
+    """A Dask client for the ensembles: ``NMBC_DASK_SCHEDULER`` if set, else a local cluster of
+    ``config.workers`` processes (one numba thread per task)."""
+    from nmbc import distributed as dd
+
+    workers = None if os.environ.get(dd.ENV_SCHEDULER) else config.workers
+    return dd.dask_client(None, workers, numba_threads=1)
 
 
 class _QueueReport:
@@ -344,8 +426,13 @@ def run_demo(
     output: Path,
     report: Report | None = None,
     poll: Callable[[], None] | None = None,
+    client: Any = None,
 ) -> list[SubjectSummary]:
     """Every subject of ``config`` (in ``config.workers`` processes); summaries in order.
+
+    With ``config.ensemble`` the subjects run in turn in this process and their ensembles'
+    members on Dask: ``client``, or one local cluster of ``config.workers`` processes for the
+    run (``NMBC_DASK_SCHEDULER``, if set, names a running cluster instead).
 
     ``report(subject, stage, fraction)`` is called from this process as work advances;
     ``poll()`` (if given) is called about ten times a second while workers run.
@@ -354,6 +441,13 @@ def run_demo(
     report = report or (lambda *_: None)
     design, _ = design_controller(load_control_config())
     indices = list(range(1, config.subjects + 1))
+    if config.ensemble:
+        check_members(config.ensemble)
+        # the subjects in turn here, each ensemble's members on the one cluster
+        if client is not None:
+            return [run_subject(i, config, output, design, report, client) for i in indices]
+        with _client(config) as (c, _info):
+            return [run_subject(i, config, output, design, report, c) for i in indices]
     if config.workers <= 1 or len(indices) == 1:
         return [run_subject(i, config, output, design, report) for i in indices]
 

@@ -34,6 +34,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -62,10 +63,13 @@ from nmbc.virtual import walking as wk
 from nmbc.virtual.person import VirtualPerson
 from nmbc.virtual.protocol import Protocol
 
+if TYPE_CHECKING:
+    from nmbc.virtual.ensemble import EnsembleHooks
+    from nmbc.virtual.online import OnlineHooks
+
 __all__ = [
     "ClosedLoop",
     "LoopResult",
-    "OnlineHooks",
     "calibration_trials",
     "fit_mvc",
     "with_mvc",
@@ -225,6 +229,12 @@ class LoopResult:
         Estimated muscle-tendon forces by muscle, N.
     forces_true
         The person's true muscle-tendon forces by muscle, N.
+    band_lower, band_upper
+        With an ensemble subject (:class:`~nmbc.virtual.ensemble.EnsembleHooks`): the band of
+        ``torque_estimate`` (then the members' mean) per frame, N·m; else ``None``.
+    band_scale
+        With an ensemble subject: the band rule's scale ``s`` of the support ratio per frame
+        (the effective ratio is ``support_ratio · s``); else ``None``.
     """
 
     time: np.ndarray
@@ -242,6 +252,9 @@ class LoopResult:
     response_mismatch: np.ndarray
     forces: Signals
     forces_true: Signals
+    band_lower: np.ndarray | None = None
+    band_upper: np.ndarray | None = None
+    band_scale: np.ndarray | None = None
 
 
 class ClosedLoop:
@@ -304,7 +317,7 @@ class ClosedLoop:
             np.array([i for i, c in enumerate(self.channels) if c.endswith(f"_{s}")]) for s in SIDES
         ]
         self._ankle = [self.coords.index(f"ankle_angle_{s}") for s in SIDES]
-        self._dof = [self._true.dof_names.index(f"ankle_angle_{s}") for s in SIDES]
+        self._dof = np.array([self._true.dof_names.index(f"ankle_angle_{s}") for s in SIDES])
 
     def run(
         self,
@@ -312,16 +325,24 @@ class ClosedLoop:
         rng: np.random.Generator,
         progress: Progress = _noop,
         online: OnlineHooks | None = None,
+        ensemble: EnsembleHooks | None = None,
     ) -> LoopResult:
         """Walk the protocol once; returns the session's frames.
 
         ``progress(fraction)`` is called every 1000 frames with the fraction of the session done.
-        With ``online`` (:class:`OnlineHooks`, the demo's ``--online-calibration``) NMBC's model
-        is ``online.model`` (an :class:`~nmbc.runtime.online.OnlineModel`: transparent mode,
-        swaps of accepted candidates) fed the person's measured torque, the assistance input is
-        held at zero until ``online.model.may_assist``, and every 1 kHz command tick is kept
-        (:attr:`OnlineHooks.ticks`); without it the loop is exactly the offline demo's.
+        With ``online`` (:class:`~nmbc.virtual.online.OnlineHooks`, the demo's
+        ``--online-calibration``) NMBC's model is ``online.model`` (an :class:`~nmbc.runtime.
+        online.OnlineModel`: transparent mode, swaps of accepted candidates) fed the person's
+        measured torque, the assistance input is held at zero until
+        ``online.model.may_assist``, and every 1 kHz command tick is kept (``online.ticks``).
+        With ``ensemble`` (:class:`~nmbc.virtual.ensemble.EnsembleHooks`, the demo's
+        ``--ensemble N``) NMBC's model steps every member of the calibrated ensemble in one
+        compiled call per frame, the estimate is their mean, and the assistance is ``nmbc
+        run``'s band-aware assistance (the band and every command tick are kept). Without
+        either the loop is exactly the offline demo's.
         """
+        if online is not None and ensemble is not None:
+            raise ConfigError("an online calibration and an ensemble exclude each other")
         person = self.person
         n = math.floor(protocol.duration * wk.MODEL_RATE)
         time = np.arange(n) * FRAME_DT
@@ -341,6 +362,9 @@ class ClosedLoop:
         if online is not None:
             est = online.model.stepper  # forces from the running (swapped) model
             online.begin(n, data, time)
+        if ensemble is not None:
+            ensemble.begin(n, assist, self._nmbc.dof_names)
+        keep = online if online is not None else ensemble  # keeps every command tick
 
         delay_frames = max(1, round(person.response_delay * wk.MODEL_RATE))
         # what the person senses reaches them response_delay later: a ring of frames
@@ -414,21 +438,27 @@ class ClosedLoop:
             prev_drive = actual
 
             # NMBC: the calibrated model, then assistance and the actuator at 1 kHz
-            if online is None:
-                te = est.step(exc, q, FRAME_DT)
-            else:
+            if ensemble is not None:
+                te = ensemble.step(k, exc, q)
+                forces[k] = ensemble.forces()
+            elif online is not None:
                 te = online.step(k, exc, q, tq_true[k])
+                forces[k] = est.last().forces
+            else:
+                te = est.step(exc, q, FRAME_DT)
+                forces[k] = est.last().forces
             to = oracle.step(exc, q, FRAME_DT)
-            forces[k] = est.last().forces
+            if ensemble is not None:  # both sides' ticks, through the band-aware assistance
+                refs = ensemble.assist(k, te[self._dof])
             for j in range(2):
                 tau = te[self._dof[j]]
                 tq_est[k, j] = tau
                 tq_oracle[k, j] = to[self._dof[j]]
                 if online is not None and not online.model.may_assist:
                     tau = 0.0  # transparent mode: the assistance input is held at zero
-                ref = assist[j].run(np.full(TICKS, tau))
-                if online is not None:
-                    online.ticks[k * TICKS : (k + 1) * TICKS, j] = ref
+                ref = refs[j] if ensemble is not None else assist[j].run(np.full(TICKS, tau))
+                if keep is not None:
+                    keep.ticks[k * TICKS : (k + 1) * TICKS, j] = ref
                 m = float(np.max(np.abs(ref)))
                 max_cmd = m if m > max_cmd else max_cmd
                 qa = np.linspace(prev_q[self._ankle[j]], q[self._ankle[j]], TICKS + 1)
@@ -461,6 +491,9 @@ class ClosedLoop:
             response_mismatch=mismatch,
             forces=Signals(self._nmbc.model.muscle_names, forces, "nmbc"),
             forces_true=Signals(self._true.model.muscle_names, forces_true, "virtual truth"),
+            band_lower=None if ensemble is None else ensemble.lower,
+            band_upper=None if ensemble is None else ensemble.upper,
+            band_scale=None if ensemble is None else ensemble.scale,
         )
 
     def _nmbc_mvc(self) -> np.ndarray:
@@ -472,70 +505,6 @@ class ClosedLoop:
         for j in range(2):
             out[self._side_channels[j]] *= s[j]
         return out
-
-
-class OnlineHooks:
-    """What :meth:`ClosedLoop.run` needs for an online calibration (``nmbc demo
-    --online-calibration``; :mod:`nmbc.virtual.online`).
-
-    Parameters
-    ----------
-    model
-        The :class:`~nmbc.runtime.online.OnlineModel` (stepper of the calibrator's transparent
-        subject, the calibrator).
-    calibrator
-        Its started :class:`~nmbc.calibration.online.OnlineCalibrator`, polled every
-        ``poll_every_s`` of stream time; the loop waits for the work in flight then (simulated
-        time: a calibration takes no stream time here).
-    torque_rng
-        The measurement noise and heel-strike artefacts of the torque stream
-        (:func:`nmbc.virtual.walking.measured_torque`), drawn apart from the loop's generator.
-
-    Attributes
-    ----------
-    ticks
-        Every 1 kHz command, N·m, ``(n_frames * TICKS, 2)`` (r, l).
-    allowed_at
-        Frame index from which assistance was allowed (``None``: never).
-    """
-
-    def __init__(
-        self, model, calibrator, torque_rng: np.random.Generator, poll_every_s: float = 0.5
-    ) -> None:
-        self.model = model
-        self.calibrator = calibrator
-        self.torque_rng = torque_rng
-        self.poll_every_s = float(poll_every_s)
-        self.allowed_at: int | None = None
-        self.ticks = np.zeros((0, 2))
-        self._next_poll = self.poll_every_s
-
-    def begin(self, n: int, data: wk.WalkingData, time: np.ndarray) -> None:
-        """Before the first frame: the torque stream's measurement error for the session."""
-        self.ticks = np.zeros((n * TICKS, 2))
-        self._time = time
-        # measured = true + noise + heel-strike artefacts: the error part, drawn once
-        self._error = np.column_stack([
-            wk.measured_torque(np.zeros(n), time, data.heel_strikes[s], self.torque_rng)
-            for s in SIDES
-        ])  # fmt: skip
-
-    def step(self, k: int, exc: np.ndarray, q: np.ndarray, true_torque: np.ndarray) -> np.ndarray:
-        """Frame ``k``: its measured torque sample, the model's step, the calibrator's poll."""
-        t = float(self._time[k])
-        # the torque stream (channels ankle_angle_r_moment, ankle_angle_l_moment)
-        self.model.on_torque_samples((true_torque + self._error[k])[None], np.array([t]), t)
-        self.model.note_sample_time(t)
-        torques = self.model.step(exc, q, FRAME_DT)
-        if self.allowed_at is None and self.model.may_assist:
-            self.allowed_at = k  # this frame's assistance input is already the estimate
-        if t >= self._next_poll:
-            self._next_poll += self.poll_every_s
-            cal = self.calibrator
-            cal.poll()
-            if cal.busy():
-                cal.wait()
-        return torques
 
 
 # -- recordings -----------------------------------------------------------------------------------
@@ -555,7 +524,14 @@ def write_recording(
     ankle = tuple(f"ankle_angle_{s}" for s in SIDES)
     write_table(folder / "angles.sto", Table(t, result.angles.values, result.angles.names))
     write_table(folder / "emg.sto", Table(t, result.excitations.values, result.excitations.names))
-    write_table(folder / "torque_biological.sto", Table(t, result.torque_estimate, ankle))
+    bio, names = result.torque_estimate, ankle
+    if result.band_lower is not None and result.band_upper is not None:
+        # as nmbc run's biological-torque outlet: the mean, then the band's bounds
+        bio = np.column_stack([bio, result.band_lower, result.band_upper])
+        names = (*ankle, *(f"{d}_band_lower" for d in ankle), *(f"{d}_band_upper" for d in ankle))
+    write_table(folder / "torque_biological.sto", Table(t, bio, names))
+    if result.band_scale is not None:
+        write_table(folder / "band_scale.sto", Table(t, result.band_scale, ankle))
     write_table(folder / "torque_exo.sto", Table(t, result.torque_exo, ankle))
     write_table(folder / "torque_true.sto", Table(t, result.torque_true, ankle))
     write_table(folder / "muscle_forces.sto", Table(t, result.forces.values, result.forces.names))

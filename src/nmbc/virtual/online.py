@@ -1,7 +1,7 @@
 """The virtual demo's online calibration (``nmbc demo --online-calibration``, issue 21).
 
 Per virtual person, one continuous closed-loop session (:class:`~nmbc.virtual.experiment.
-ClosedLoop` with :class:`~nmbc.virtual.experiment.OnlineHooks`): level walking, first at
+ClosedLoop` with :class:`OnlineHooks`): level walking, first at
 ``0.5`` then at ``0.7`` m/s (the calibration speeds of the offline demo), with
 
 1. **transparent mode**: NMBC runs the generic subject with the person's MVC peaks (what the
@@ -35,10 +35,11 @@ from typing import Any
 import numpy as np
 
 from nmbc.virtual import experiment as ex
+from nmbc.virtual import walking as wk
 from nmbc.virtual.person import generic_subject, make_person
 from nmbc.virtual.protocol import Protocol, Segment, condition_label
 
-__all__ = ["OnlineDemoConfig", "OnlineSummary", "run_online_subject"]
+__all__ = ["OnlineDemoConfig", "OnlineHooks", "OnlineSummary", "run_online_subject"]
 
 SPEEDS = (0.5, 0.7)
 
@@ -108,6 +109,70 @@ class OnlineSummary:
     def as_dict(self) -> dict[str, Any]:
         """Plain dictionary."""
         return asdict(self)
+
+
+class OnlineHooks:
+    """What :meth:`~nmbc.virtual.experiment.ClosedLoop.run` needs for an online calibration
+    (``nmbc demo --online-calibration``).
+
+    Parameters
+    ----------
+    model
+        The :class:`~nmbc.runtime.online.OnlineModel` (stepper of the calibrator's transparent
+        subject, the calibrator).
+    calibrator
+        Its started :class:`~nmbc.calibration.online.OnlineCalibrator`, polled every
+        ``poll_every_s`` of stream time; the loop waits for the work in flight then (simulated
+        time: a calibration takes no stream time here).
+    torque_rng
+        The measurement noise and heel-strike artefacts of the torque stream
+        (:func:`nmbc.virtual.walking.measured_torque`), drawn apart from the loop's generator.
+
+    Attributes
+    ----------
+    ticks
+        Every 1 kHz command, N·m, ``(n_frames * TICKS, 2)`` (r, l).
+    allowed_at
+        Frame index from which assistance was allowed (``None``: never).
+    """
+
+    def __init__(
+        self, model, calibrator, torque_rng: np.random.Generator, poll_every_s: float = 0.5
+    ) -> None:
+        self.model = model
+        self.calibrator = calibrator
+        self.torque_rng = torque_rng
+        self.poll_every_s = float(poll_every_s)
+        self.allowed_at: int | None = None
+        self.ticks = np.zeros((0, 2))
+        self._next_poll = self.poll_every_s
+
+    def begin(self, n: int, data: wk.WalkingData, time: np.ndarray) -> None:
+        """Before the first frame: the torque stream's measurement error for the session."""
+        self.ticks = np.zeros((n * ex.TICKS, 2))
+        self._time = time
+        # measured = true + noise + heel-strike artefacts: the error part, drawn once
+        self._error = np.column_stack([
+            wk.measured_torque(np.zeros(n), time, data.heel_strikes[s], self.torque_rng)
+            for s in ex.SIDES
+        ])  # fmt: skip
+
+    def step(self, k: int, exc: np.ndarray, q: np.ndarray, true_torque: np.ndarray) -> np.ndarray:
+        """Frame ``k``: its measured torque sample, the model's step, the calibrator's poll."""
+        t = float(self._time[k])
+        # the torque stream (channels ankle_angle_r_moment, ankle_angle_l_moment)
+        self.model.on_torque_samples((true_torque + self._error[k])[None], np.array([t]), t)
+        self.model.note_sample_time(t)
+        torques = self.model.step(exc, q, ex.FRAME_DT)
+        if self.allowed_at is None and self.model.may_assist:
+            self.allowed_at = k  # this frame's assistance input is already the estimate
+        if t >= self._next_poll:
+            self._next_poll += self.poll_every_s
+            cal = self.calibrator
+            cal.poll()
+            if cal.busy():
+                cal.wait()
+        return torques
 
 
 def _protocol(duration: float) -> Protocol:
@@ -189,7 +254,7 @@ def run_online_subject(
         # While assisting, a swap waits for estimates below half the loop's jump limit (swing).
         jump = SafetyConfig().estimate_jump_nm
         model = OnlineModel(stepper, cal, jump_limit_nm=jump, frame_rate=1.0 / ex.FRAME_DT)
-        hooks = ex.OnlineHooks(model, cal, np.random.default_rng([seed, index, 50]))
+        hooks = OnlineHooks(model, cal, np.random.default_rng([seed, index, 50]))
         res = loop.run(protocol, np.random.default_rng([seed, index, 40]), online=hooks)
         cal.poll()
         history = [r.summary() for r in cal.history_]

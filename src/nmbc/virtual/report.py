@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from nmbc.virtual.demo import DemoConfig, SubjectSummary
+from nmbc.virtual.ensemble import text_lines as ensemble_lines
 
 __all__ = ["preamble_html", "text_summary"]
 
@@ -51,7 +52,7 @@ def text_summary(summaries: Sequence[SubjectSummary], config: DemoConfig) -> lis
     worst = max(s.max_abs_command_nm for s in summaries)
     lim = summaries[0].command_limit_nm
     lines.append(f"largest |command| {worst:.2f} N·m (limit {lim:g} N·m)")
-    return lines
+    return lines + ensemble_lines(summaries)
 
 
 def preamble_html(summaries: Sequence[SubjectSummary], config: DemoConfig) -> str:
@@ -245,4 +246,57 @@ def preamble_html(summaries: Sequence[SubjectSummary], config: DemoConfig) -> st
         + "".join(rows)
         + "</table>"
     )
+    if any(s.band for s in summaries):
+        parts.append(_band_html(summaries, config, labels))
     return "\n".join(parts)
+
+
+def _band_html(summaries: Sequence[SubjectSummary], config: DemoConfig, labels: list[str]) -> str:
+    """The ensemble's band against the truth (``nmbc demo --ensemble N``)."""
+    e = html.escape
+    seen = config.calibration_labels()
+
+    def pair(v: list[float], digits: int = 2) -> str:
+        return f"{_f(v[0], digits)} / {_f(v[1], digits)}"
+
+    first = next(s.band for s in summaries if s.band)
+    rows = []
+    for s in summaries:
+        b = s.band
+        if not b:
+            continue
+        for session in ("non-assisted", "assisted"):
+            f = b[session]
+            cells = "".join(
+                f"<td>{pair(f['coverage_by_condition'][lab])}<br><small>"
+                f"{pair(f['band_width_nm_by_condition'][lab], 1)} N·m</small></td>"
+                for lab in labels
+            )
+            ratio = (
+                f"<td>mean {pair(f['effective_ratio_mean'])}, min "
+                f"{pair(f['effective_ratio_min'])}, weighted "
+                f"{pair(f['effective_ratio_torque_weighted'])} (of {f['support_ratio']:g})</td>"
+                if session == "assisted"
+                else "<td>–</td>"
+            )
+            rows.append(
+                f"<tr><td>{e(s.name)}</td><td>{session}</td><td>{pair(f['coverage'])}<br>"
+                f"<small>{pair(f['band_width_nm'], 1)} N·m</small></td>{cells}{ratio}</tr>"
+            )
+    head = "".join(f"<th>{e(lab)}{' (unseen)' if lab not in seen else ''}</th>" for lab in labels)
+    return (
+        f"<h2>The confidence band (ensemble of {first['members']})</h2><p>Each person was "
+        f"calibrated as an ensemble of {first['members']} parameter sets (seeds and halves of "
+        "the gait cycles; <code>nmbc calibrate --ensemble</code>), and NMBC stepped every "
+        f"member at each frame, as <code>nmbc run</code> does: the estimate is their mean, with "
+        f"a {100 * first['level']:g} % band (members' spread and out-of-bag model error). The "
+        "assistance is nmbc run's band-aware rule: the support ratio scaled by s = clip(1 − κ·h/"
+        f"|τ̄|, 0, 1), h the band's half-width towards zero (κ = {first['strictness']:g}, "
+        f"release {first['release_s']:g} s). <b>Coverage</b>: fraction of frames with the "
+        "person's <i>true</i> biological torque inside the band (right / left), over the whole "
+        "session and per condition (from 2 s after it starts), with the median band width "
+        "below. <b>Effective ratio</b>: ratio · s per frame, mean / minimum / weighted by the "
+        "estimated torque (the share of the configured assistance the command got where the "
+        "torque is), right / left each.</p><table><tr><th>subject</th><th>session</th>"
+        f"<th>whole session</th>{head}<th>effective ratio</th></tr>" + "".join(rows) + "</table>"
+    )
