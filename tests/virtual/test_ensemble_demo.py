@@ -103,6 +103,7 @@ def test_the_recording_holds_the_offline_band_of_the_saved_ensemble(ensemble_dem
     subject = load_subject(out / "subjects" / "subject1_calibrated.toml")
     assert subject.n_members == MEMBERS
     assert summaries[0].band["members"] == MEMBERS
+    assert summaries[0].band["compiled"] is True  # every member in one compiled call per frame
     assert summaries[0].calibration["ensemble"]["members"] == MEMBERS
     for session in ("non-assisted", "assisted"):
         rec = _session(out, session)

@@ -289,6 +289,7 @@ def run_subject(
             hooks.write(folder)
             band = band or {
                 "members": hooks.n_members, "level": hooks.level,
+                "compiled": hooks.compiled,
                 "strictness": hooks.rule.strictness, "release_s": hooks.rule.release_s,
                 "member_strength_error_percent": member_strength_errors(
                     person.true_subject, calibrated),

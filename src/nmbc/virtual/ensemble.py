@@ -124,6 +124,12 @@ class EnsembleHooks:
         return int(self.subject.n_members)
 
     @property
+    def compiled(self) -> bool:
+        """Whether every member is stepped in the one compiled call per frame
+        (:attr:`~nmbc.model.band_stepper.EnsembleStepper.compiled`; else member by member)."""
+        return bool(self.model is not None and self.model.stepper.compiled)
+
+    @property
     def level(self) -> float:
         """The band's central interval (``nmbc run``'s)."""
         return float(self.model.level) if self.model is not None else math.nan
