@@ -64,11 +64,7 @@ _CAPS = re.compile(r"^[A-Z][A-Z0-9_]*$")
 #: (importing module, private module of another package) pairs.
 KERNELS_ALLOWED: dict[tuple[str, str], str] = {
     ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.model.subject_file", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.calibration.parameters", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.calibration.objective", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.calibration._kernels", "nmbc.muscle._kernels"): "model step helper",
     ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
     ("nmbc.runtime._command", "nmbc.model._kernels"): "runtime18",
     (
@@ -80,14 +76,7 @@ KERNELS_ALLOWED: dict[tuple[str, str], str] = {
 }
 
 #: (importing module, defining module) pairs that share integer layout constants.
-LAYOUT_ALLOWED: dict[tuple[str, str], str] = {
-    ("nmbc.calibration._kernels", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.calibration.objective", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.calibration.objective", "nmbc.calibration._kernels"): "model step helper",
-    ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper: model/_layout.py",
-    ("nmbc.muscle.activation", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.muscle.mtu", "nmbc.muscle._kernels"): "model step helper",
-}
+LAYOUT_ALLOWED: dict[tuple[str, str], str] = {}
 
 
 # -- the source tree ----------------------------------------------------------------------------
@@ -208,9 +197,26 @@ def _int_constants(mod: Module) -> dict[str, int]:
     return found
 
 
+#: Calls whose result is an integer: a row or size taken from a named layout (``row(PARAMETERS,
+#: "strength")``, ``size(STATE)``, ``names.index("x")``), ``int(...)``, ``len(...)``.
+_INT_CALLS = frozenset({"row", "size", "index", "int", "len"})
+#: The value recorded for an integer constant whose value is computed at import time.
+_COMPUTED = -1
+
+
 def _int_value(node: ast.expr | None, known: dict[str, int]) -> int | None:
     if isinstance(node, ast.Constant) and type(node.value) is int:
         return node.value
+    if isinstance(node, ast.Call):
+        f = node.func
+        name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+        return _COMPUTED if name in _INT_CALLS else None
+    if (
+        isinstance(node, ast.Subscript)
+        and isinstance(node.value, ast.Attribute)
+        and node.value.attr == "shape"
+    ):
+        return _COMPUTED  # a dimension of an array or a subarray dtype
     if isinstance(node, ast.Name):
         return known.get(node.id)
     if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add | ast.Sub | ast.Mult):

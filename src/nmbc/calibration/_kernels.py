@@ -36,14 +36,16 @@ import numpy as np
 from numba import prange
 
 from nmbc._numba import jit
-from nmbc.muscle import _kernels as mk
+from nmbc.muscle import kernels as mk
 
 #: Frames per block of the cost sums (fixed, so the sums do not depend on the thread count).
 SUM_BLOCK = 512
 
-# Penalty forms.
-PEN_DEVIATION = 0  # weight * |l/L_opt - 1| ** exponent when l/L_opt is outside [low, high]
-PEN_EXCESS = 1  # weight * (distance of l/L_opt outside [low, high]) ** exponent
+#: The fibre-length penalty's forms, by name; a kernel's ``form`` argument is the position here.
+#: "deviation": weight * |l/L_opt - 1| ** exponent when l/L_opt is outside [low, high];
+#: "excess": weight * (distance of l/L_opt outside [low, high]) ** exponent.
+PENALTY_FORMS = ("deviation", "excess")
+_EXCESS = PENALTY_FORMS.index("excess")
 
 
 @jit(inline="always")
@@ -51,7 +53,7 @@ def _length_penalty(lnorm, low, high, weight, exponent, form):
     """Penalty of one normalised fibre length (0 inside ``[low, high]`` or for NaN)."""
     if not (lnorm < low or lnorm > high):
         return 0.0  # inside, or NaN
-    d = (low - lnorm if lnorm < low else lnorm - high) if form == PEN_EXCESS else abs(lnorm - 1.0)
+    d = (low - lnorm if lnorm < low else lnorm - high) if form == _EXCESS else abs(lnorm - 1.0)
     if exponent == 2.0:
         return weight * d * d
     if exponent == 1.0:
@@ -126,7 +128,7 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, segments, P, opts, sets, 
     pen_w
         ``(N,)`` weight of each frame in the fibre-length penalty (0: not counted).
     pen_low, pen_high, pen_weight, pen_exp, pen_form
-        Penalty band (× L_opt), weight, exponent and form (``PEN_*``).
+        Penalty band (× L_opt), weight, exponent and form (its position in :data:`PENALTY_FORMS`).
     act, force, lnorm
         ``(K, N)`` outputs: activation, force (N) and fibre length / L_opt.
     keep_act
@@ -137,7 +139,7 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, segments, P, opts, sets, 
     """
     n_k = muscles.shape[0]
     n_t = offsets.shape[0] - 1
-    mode = opts[mk.O_ACTIVATION]
+    mode = mk.activation_mode(opts)
     if chunk <= 0:
         # One job per (muscle, trial) doing activation and muscle-tendon unit: a single
         # parallel region per call, so that a thread preempted by another process delays one
@@ -154,10 +156,7 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, segments, P, opts, sets, 
         s = offsets[t]
         e = offsets[t + 1]
         if e > s and keep_act == 0:
-            mk._activation_trajectory(
-                time[s:e], exc[m, s:e], P[mk.P_SHAPE, m], P[mk.P_C1, m], P[mk.P_C2, m],
-                P[mk.P_DELAY, m], mode, act[k, s:e],
-            )  # fmt: skip
+            mk.unit_activation(time[s:e], exc[m, s:e], P, m, mode, act[k, s:e])
     table = _chunk_table(muscles, segments, chunk)
     n_jobs = table.shape[0]
     job_pen = np.zeros(n_jobs)
@@ -185,9 +184,9 @@ def _compute_muscles(muscles, time, exc, lmt, offsets, segments, P, opts, sets, 
         st = np.zeros(n, dtype=np.int64)
         prm = P[:, m].copy()
         # Chunks serve the stiff tendon in nmbc mode only (no trace): no table.
-        mk._muscle_trajectory(time[s:b], lmt[m, s:b], act[k, s:b], prm, opts, sets, bx, cf, sz,
+        mk.muscle_trajectory(time[s:b], lmt[m, s:b], act[k, s:b], prm, opts, sets, bx, cf, sz,
                               wtab, np.int64(-1), f_, l_, v_, e_, p_, k_, st)  # fmt: skip
-        lopt = prm[mk.P_LOPT]
+        lopt = mk.optimal_fiber_length(prm)
         pen = 0.0
         nf = 0
         for i in range(lead, n):
@@ -236,10 +235,7 @@ def _whole_trials(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx,
             s = offsets[t]
             e = offsets[t + 1]
             if e > s:
-                mk._activation_trajectory(
-                    time[s:e], exc[m, s:e], P[mk.P_SHAPE, m], P[mk.P_C1, m], P[mk.P_C2, m],
-                    P[mk.P_DELAY, m], mode, act[k, s:e],
-                )  # fmt: skip
+                mk.unit_activation(time[s:e], exc[m, s:e], P, m, mode, act[k, s:e])
     n_jobs = n_k * n_s
     job_pen = np.zeros(n_jobs)
     job_fail = np.zeros(n_jobs, dtype=np.int64)
@@ -252,10 +248,7 @@ def _whole_trials(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx,
         if e <= s:
             continue
         if whole and keep_act == 0:
-            mk._activation_trajectory(
-                time[s:e], exc[m, s:e], P[mk.P_SHAPE, m], P[mk.P_C1, m], P[mk.P_C2, m],
-                P[mk.P_DELAY, m], mode, act[k, s:e],
-            )  # fmt: skip
+            mk.unit_activation(time[s:e], exc[m, s:e], P, m, mode, act[k, s:e])
         n = e - s
         l_ = np.empty(n)
         v_ = np.empty(n)
@@ -264,9 +257,9 @@ def _whole_trials(muscles, time, exc, lmt, offsets, segments, P, opts, sets, bx,
         k_ = np.empty(n)
         st = np.zeros(n, dtype=np.int64)
         prm = P[:, m].copy()
-        mk._muscle_trajectory(time[s:e], lmt[m, s:e], act[k, s:e], prm, opts, sets, bx, cf, sz,
+        mk.muscle_trajectory(time[s:e], lmt[m, s:e], act[k, s:e], prm, opts, sets, bx, cf, sz,
                               wtab, s, force[k, s:e], l_, v_, e_, p_, k_, st)  # fmt: skip
-        lopt = prm[mk.P_LOPT]
+        lopt = mk.optimal_fiber_length(prm)
         pen = 0.0
         nf = 0
         for i in range(n):

@@ -74,37 +74,42 @@ from nmbc.calibration.parameters import CalibrationCoordinate
 from nmbc.errors import ConfigError, DataError
 from nmbc.model.emgdriven import EmgDrivenModel, PreparedTrial
 from nmbc.model.metrics import r_squared, rmse
-from nmbc.muscle import _kernels as mk
-from nmbc.muscle.mtu import MuscleTendonParams
+from nmbc.muscle.mtu import (
+    MuscleTendonParams,
+    option,
+    parameter_row,
+    setting,
+    velocity_weights,
+)  # fmt: skip
 
 __all__ = [
-    "KIND_ROWS",
-    "SETTING_ROWS",
+    "PARAMETER_KINDS",
+    "SETTING_KINDS",
     "HeelStrikeRule",
     "ObjectiveSettings",
     "TorqueObjective",
     "TrialFit",
 ]
 
-#: Row of the packed parameter matrix each calibrated kind writes.
-KIND_ROWS = {
-    "shape_factor": mk.P_SHAPE,
-    "strength": mk.P_STRENGTH,
-    "optimal_fiber_length": mk.P_LOPT,
-    "tendon_slack_length": mk.P_LTS,
-    "c1": mk.P_C1,
-    "c2": mk.P_C2,
-    "delay": mk.P_DELAY,
-    "tendon_strain_at_fmax": mk.P_TSTRAIN,
-}
+#: The muscle parameters calibration can change (names of the packed parameter matrix,
+#: :func:`nmbc.muscle.mtu.parameter_row`).
+PARAMETER_KINDS = (
+    "shape_factor",
+    "strength",
+    "optimal_fiber_length",
+    "tendon_slack_length",
+    "c1",
+    "c2",
+    "delay",
+    "tendon_strain_at_fmax",
+)
 
 #: Kinds that change a muscle's activation (the others reuse the committed activations).
 ACTIVATION_KINDS = ("shape_factor", "c1", "c2", "delay")
 
-#: Model-wide settings calibration can change, and their entry in the kernels' settings array.
-SETTING_ROWS = {
-    "max_contraction_velocity": mk.S_VMAX,
-}
+#: Model-wide settings calibration can change (names of the kernels' settings array,
+#: :func:`nmbc.muscle.mtu.setting`).
+SETTING_KINDS = ("max_contraction_velocity",)
 
 
 class TorqueObjective:
@@ -184,9 +189,9 @@ class TorqueObjective:
         dof_idx = [model_dofs.index(d) for d in self.dofs]
         n_m = len(model.muscle_names)
         for c in self.coordinates:
-            if c.kind not in KIND_ROWS and c.kind not in SETTING_ROWS:
+            if c.kind not in PARAMETER_KINDS and c.kind not in SETTING_KINDS:
                 raise ConfigError(f"unknown calibration parameter '{c.kind}'")
-            if c.kind in SETTING_ROWS and len(c.muscles) != n_m:
+            if c.kind in SETTING_KINDS and len(c.muscles) != n_m:
                 raise ConfigError(
                     f"coordinate '{c.label}': a model setting must apply to every muscle"
                 )
@@ -198,7 +203,7 @@ class TorqueObjective:
         self._S0 = np.ascontiguousarray(sets)
         self._S = self._S0.copy()
         self._curves = (bx, cf, sz)
-        stiff = opts[mk.O_TENDON] == 0 and opts[mk.O_CEINMS] == 0
+        stiff = option(opts, "tendon") == 0 and option(opts, "ceinms") == 0
         self._chunk = int(self.settings.chunk_frames) if stiff else 0
         self._build(dof_idx)
         n = self._time.size
@@ -246,11 +251,7 @@ class TorqueObjective:
         # CEINMS-RT's fibre-velocity weights depend on the frame times only: computed once here
         # instead of per muscle, frame and evaluation (restarting where the fibre state does).
         bounds = np.unique(np.concatenate([offsets, self._segments.ravel()]))
-        self._wtab = (
-            mk.trace_table(self._time, bounds)
-            if self._opts[mk.O_CEINMS] == 1
-            else mk.no_trace_table()
-        )
+        self._wtab = velocity_weights(self._time, self._opts, bounds)
         self._exc = np.ascontiguousarray(np.concatenate([p.excitations for p in trials], axis=1))
         self._lmt = np.ascontiguousarray(np.concatenate([p.lengths for p in trials], axis=1))
         self._ma = np.ascontiguousarray(
@@ -279,7 +280,7 @@ class TorqueObjective:
             float(s.fiber_length_range[1]),
             float(s.penalty_weight),
             float(s.penalty_exponent),
-            ck.PEN_EXCESS if s.penalty_form == "excess" else ck.PEN_DEVIATION,
+            ck.PENALTY_FORMS.index(s.penalty_form),
         )
 
     @property
@@ -305,7 +306,8 @@ class TorqueObjective:
         return np.array([c.upper for c in self.coordinates])
 
     def packed_at(self, x: np.ndarray) -> np.ndarray:
-        """Packed parameter matrix ``(N_PARAMS, n_muscles)`` at point ``x``."""
+        """Packed parameter matrix (:meth:`~nmbc.muscle.mtu.MuscleTendonParams.packed`) at point
+        ``x``."""
         x = np.asarray(x, dtype=float)
         if x.shape != (len(self.coordinates),):
             raise ConfigError(
@@ -313,16 +315,16 @@ class TorqueObjective:
             )
         P = self._P0.copy()
         for c, v in zip(self.coordinates, x, strict=True):
-            if c.kind in KIND_ROWS:
-                P[KIND_ROWS[c.kind], list(c.muscles)] = v
+            if c.kind in PARAMETER_KINDS:
+                parameter_row(P, c.kind)[list(c.muscles)] = v
         return P
 
     def settings_at(self, x: np.ndarray) -> np.ndarray:
         """The kernels' model settings array at point ``x``."""
         S = self._S0.copy()
         for c, v in zip(self.coordinates, np.asarray(x, dtype=float), strict=True):
-            if c.kind in SETTING_ROWS:
-                S[SETTING_ROWS[c.kind]] = v
+            if c.kind in SETTING_KINDS:
+                setting(S, c.kind, v)
         return S
 
     def model_settings_at(self, x: np.ndarray) -> dict[str, float]:
@@ -330,30 +332,12 @@ class TorqueObjective:
         return {
             c.kind: float(v)
             for c, v in zip(self.coordinates, np.asarray(x, dtype=float), strict=True)
-            if c.kind in SETTING_ROWS
+            if c.kind in SETTING_KINDS
         }
 
     def params_at(self, x: np.ndarray) -> MuscleTendonParams:
         """Muscle parameters at point ``x`` (the subject's values elsewhere)."""
-        P = self.packed_at(x)
-        base = self.model.params
-        cols = {
-            name: P[row]
-            for name, row in (
-                ("max_isometric_force", mk.P_FMAX),
-                ("optimal_fiber_length", mk.P_LOPT),
-                ("tendon_slack_length", mk.P_LTS),
-                ("pennation_angle", mk.P_PENN),
-                ("damping", mk.P_DAMP),
-                ("shape_factor", mk.P_SHAPE),
-                ("strength", mk.P_STRENGTH),
-                ("c1", mk.P_C1),
-                ("c2", mk.P_C2),
-                ("delay", mk.P_DELAY),
-                ("tendon_strain_at_fmax", mk.P_TSTRAIN),
-            )
-        }
-        return MuscleTendonParams.from_columns(base.names, **cols)
+        return MuscleTendonParams.from_packed(self.model.params.names, self.packed_at(x))
 
     # -- kernels -----------------------------------------------------------------------------
 
@@ -405,12 +389,12 @@ class TorqueObjective:
         kind = self.coordinates[index].kind
         P = self._P
         S = self._S
-        if kind in SETTING_ROWS:
+        if kind in SETTING_KINDS:
             S = S.copy()
-            S[SETTING_ROWS[kind]] = value
+            setting(S, kind, value)
         else:
             P = P.copy()
-            P[KIND_ROWS[kind], muscles] = value
+            parameter_row(P, kind)[muscles] = value
         keep_act = 0
         if kind not in ACTIVATION_KINDS:
             # Strength, lengths and v_max do not change activations: reuse the committed ones.

@@ -32,7 +32,7 @@ import numpy as np
 
 from nmbc.errors import ConfigError
 from nmbc.model.subject import Subject
-from nmbc.muscle._kernels import TENDON_STRAIN_AT_FMAX
+from nmbc.muscle.mtu import TENDON_STRAIN_AT_FMAX
 
 __all__ = [
     "DEFAULT_SPECS",

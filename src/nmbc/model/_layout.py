@@ -38,7 +38,7 @@ SIZES = np.dtype(
         ("breaks", np.int64),  # curve break points per curve row
         ("geometry_muscles", np.int64),
         ("coordinates", np.int64),
-        ("params", np.int64),  # parameter rows per muscle (nmbc.muscle's P_* rows)
+        ("params", np.int64),  # parameters per muscle (nmbc.muscle.mtu.PARAMETER_NAMES)
         ("settings", np.int64),
         ("options", np.int64),
         ("state_rows", np.int64),  # rows of the committed muscle state

@@ -45,6 +45,7 @@ from nmbc.io.trial import Signals, Trial
 from nmbc.model import _layout as layout
 from nmbc.model.subject import Subject, load_subject
 from nmbc.muscle import _kernels as kern
+from nmbc.muscle import mtu
 from nmbc.muscle.curves import CurveSet
 from nmbc.muscle.mtu import MuscleTendonOptions, MuscleTendonParams, describe_status
 
@@ -316,7 +317,7 @@ class EmgDrivenModel:
     def _packed(self, stiffness: bool = False):
         opts, sets = self.options.packed(stiffness)
         if self.curves.tendon is not None:
-            opts[kern.O_TENDON_CURVE] = 1
+            mtu.option(opts, "tendon_curve", 1)
         elif self.options.tendon_curve == "ceinms":
             raise ConfigError("tendon_curve 'ceinms' needs a tendon spline in the curve set")
         return self.params.packed(), opts, sets, self.curves.packed()
@@ -515,7 +516,7 @@ class EmgDrivenModel:
         P, opts, sets, (bx, cf, sz) = self._packed(stiffness=want_k)
         U = np.ascontiguousarray(exc.T)
         A = np.empty_like(U)
-        kern._activations(t, U, P, int(opts[kern.O_ACTIVATION]), A)
+        kern._activations(t, U, P, mtu.option(opts, "activation"), A)
         L = np.ascontiguousarray(lmt.T)
         outs = [np.empty_like(L) for _ in range(6)]
         status = np.zeros(L.shape, dtype=np.int64)
@@ -615,14 +616,13 @@ class EmgDrivenModel:
         scratch = [np.empty(n) for _ in range(5)]
         status = np.zeros(n, dtype=np.int64)
         n_bad = 0
-        mode = int(opts[kern.O_ACTIVATION])
+        mode = mtu.option(opts, "activation")
         # CEINMS-RT's velocity weights depend on the times only: once for all muscles.
-        wtab = kern.trace_table(t) if opts[kern.O_CEINMS] == 1 else kern.no_trace_table()
+        wtab = mtu.velocity_weights(t, opts)
         for i in idx:
             kern._activation_trajectory(
-                t, prepared.excitations[i], P[kern.P_SHAPE, i], P[kern.P_C1, i], P[kern.P_C2, i],
-                P[kern.P_DELAY, i], mode, act,
-            )  # fmt: skip
+                t, prepared.excitations[i], *mtu.activation_parameters(P, i), mode, act
+            )
             n_bad += kern._muscle_trajectory(
                 t, prepared.lengths[i], act, np.ascontiguousarray(P[:, i]), opts, sets, bx, cf, sz,
                 wtab, np.int64(0), out[i], *scratch, status,
@@ -825,7 +825,7 @@ class ModelStepper:
         n_dof = len(model.dof_names)
         self._n_channels = n_ch
         self._n_coords = n_c
-        max_delay = float(self._P[kern.P_DELAY].max())
+        max_delay = float(mtu.parameter_row(self._P, "delay").max())
         size = max(4, math.ceil(max_delay / min_dt) + 3, int(history_size or 0))
         nb = self._bx.shape[1]
         emg = model.subject.data.emg
@@ -839,8 +839,10 @@ class ModelStepper:
             ("muscles", n_m), ("inputs", n_in), ("dofs", n_dof), ("history", size),
             ("breaks", nb), ("geometry_muscles", n_geo), ("coordinates", n_c),
             ("params", self._P.shape[0]), ("settings", self._sets.shape[0]),
-            ("options", self._opts.shape[0]), ("state_rows", kern.N_STATE),
-            ("out_rows", kern.N_OUT), ("ring", kern.N_RING), ("trace", kern.TRACE_SIZE),
+            ("options", self._opts.shape[0]), *(
+                (k, v) for k, v in mtu.stream_sizes().items()
+                if k in ("state_rows", "out_rows", "ring", "trace")
+            ),
         ):  # fmt: skip
             sizes[name] = value
         self._bind(*layout.allocate(sizes))
@@ -1025,7 +1027,7 @@ class ModelStepper:
             raise ConfigError("commit() needs a try_step() first")
         kern._commit(
             self._S, self._S_new, self._ring, self._hist_u, self._hist_t, self._tr_t, self._tr_l,
-            self._pending, self._out, bool(self._opts[kern.O_CEINMS] == 1),
+            self._pending, self._out, mtu.option(self._opts, "ceinms") == 1,
         )  # fmt: skip
         if self._floor_on:
             self._floor[0] = self._floor[1]
@@ -1036,17 +1038,17 @@ class ModelStepper:
     def last(self, n_failed: int | None = None) -> StepOutput:
         """Outputs of the last computed frame (copies)."""
         o = self._out
-        status = o[kern.X_STATUS].astype(np.int64)
+        status = mtu.output_row(o, "status").astype(np.int64)
         return StepOutput(
             torques=self._torque.copy(),
-            forces=o[kern.X_FORCE].copy(),
-            activations=o[kern.X_ACTIVATION].copy(),
-            excitations=o[kern.X_EXCITATION].copy(),
-            fiber_lengths=o[kern.X_LENGTH].copy(),
-            fiber_velocities=o[kern.X_VELOCITY].copy(),
-            tendon_strains=o[kern.X_STRAIN].copy(),
-            pennation=o[kern.X_PENNATION].copy(),
-            mtu_stiffness=o[kern.X_STIFFNESS].copy(),
+            forces=mtu.output_row(o, "force").copy(),
+            activations=mtu.output_row(o, "activation").copy(),
+            excitations=mtu.output_row(o, "excitation").copy(),
+            fiber_lengths=mtu.output_row(o, "fiber_length").copy(),
+            fiber_velocities=mtu.output_row(o, "fiber_velocity").copy(),
+            tendon_strains=mtu.output_row(o, "tendon_strain").copy(),
+            pennation=mtu.output_row(o, "pennation_angle").copy(),
+            mtu_stiffness=mtu.output_row(o, "stiffness").copy(),
             status=status,
             n_failed=int(np.count_nonzero(status)) if n_failed is None else n_failed,
             n_out_of_range=self.n_out_of_range,
@@ -1065,8 +1067,8 @@ class ModelStepper:
         gidx = model._gidx
         mask = model.subject.dof_mask()
         o = self._out
-        force = o[kern.X_FORCE]
-        k = o[kern.X_STIFFNESS]
+        force = mtu.output_row(o, "force")
+        k = mtu.output_row(o, "stiffness")
         out = np.empty(len(model.dof_names))
         for j, c in enumerate(model._dof_coord):
             q = self._q_last.copy()
@@ -1201,7 +1203,7 @@ class ModelStepper:
         self._S_new[...] = 0.0
         self._tr_t[...] = 0.0
         self._tr_l[...] = 0.0
-        self._ring[kern.R_TIME_COUNT] = 0
+        mtu.ring_counter(self._ring, "trace_count", 0)
         self.model = model
 
     @property

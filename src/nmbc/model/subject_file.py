@@ -15,8 +15,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from nmbc.muscle._kernels import TENDON_STRAIN_AT_FMAX
-from nmbc.muscle.mtu import MuscleTendonOptions
+from nmbc.muscle.mtu import TENDON_STRAIN_AT_FMAX, MuscleTendonOptions
 
 __all__ = [
     "ENSEMBLE_MODEL_FIELDS",

@@ -1,14 +1,18 @@
 """Numba kernels of the muscle-tendon unit (kernel API: arrays and scalars only).
 
-Layout shared with :mod:`nmbc.muscle.mtu`:
+Data: one muscle per column of the per-muscle blocks, whose rows are defined (by name) in
+:mod:`nmbc.muscle._layout` and read here through private row numbers taken from there:
 
-* parameters ``P[N_PARAMS, n_muscles]`` (rows ``P_*``, SI units, pennation in rad);
-* integer options ``opts[N_OPTIONS]`` (``O_*``) and float settings ``sets[N_SETTINGS]`` (``S_*``);
+* parameters ``P[n_parameters, n_muscles]`` (:data:`~nmbc.muscle._layout.PARAMETERS`, SI
+  units, pennation in rad);
+* integer options ``opts`` (:data:`~nmbc.muscle._layout.OPTIONS`) and float settings ``sets``
+  (:data:`~nmbc.muscle._layout.SETTINGS`);
 * curves as three arrays ``bx[4, m]`` (break points), ``cf[4, m-1, 4]`` (ascending-power cubic
   coefficients), ``sz[4]`` (number of points; 0 for the analytic tendon); rows ``C_*``.
 
-Every function that can fail returns a status made of ``ST_*`` bits; nothing is printed or kept
-silently. Forces are in N, lengths in m, velocities in m/s, angles in rad.
+Every function that can fail returns a status made of :class:`~nmbc.muscle._layout.Status`
+bits; nothing is printed or kept silently. Forces are in N, lengths in m, velocities in m/s,
+angles in rad.
 
 The slow, obvious twins of these kernels live in ``tests/reference/muscle_reference.py``.
 
@@ -31,36 +35,47 @@ import math
 import numpy as np
 
 from nmbc._numba import jit
+from nmbc.muscle._layout import (
+    OPTIONS,
+    OUTPUTS,
+    PARAMETERS,
+    RING,
+    SETTINGS,
+    STATE,
+    TRACE,
+    Status,
+    row,
+    size,
+)
 
-# Parameter rows of P.
-P_FMAX = 0  # maximum isometric force, N
-P_LOPT = 1  # optimal fibre length, m
-P_LTS = 2  # tendon slack length, m
-P_PENN = 3  # pennation angle at optimal fibre length, rad
-P_DAMP = 4  # damping coefficient (normalised)
-P_SHAPE = 5  # activation shape factor E
-P_STRENGTH = 6  # strength coefficient (scales F_max)
-P_C1 = 7  # neural recursion coefficient C1
-P_C2 = 8  # neural recursion coefficient C2
-P_DELAY = 9  # electromechanical delay, s
-P_TSTRAIN = 10  # tendon strain at F_max (compliance): the curve is read at ε · ε_ref / this
-N_PARAMS = 11
+# Rows of the per-muscle blocks, from their one definition (nmbc.muscle._layout; private to
+# this file: other modules use the names).
+P_FMAX = row(PARAMETERS, "max_isometric_force")
+P_LOPT = row(PARAMETERS, "optimal_fiber_length")
+P_LTS = row(PARAMETERS, "tendon_slack_length")
+P_PENN = row(PARAMETERS, "pennation_angle")
+P_DAMP = row(PARAMETERS, "damping")
+P_SHAPE = row(PARAMETERS, "shape_factor")
+P_STRENGTH = row(PARAMETERS, "strength")
+P_C1 = row(PARAMETERS, "c1")
+P_C2 = row(PARAMETERS, "c2")
+P_DELAY = row(PARAMETERS, "delay")
+P_TSTRAIN = row(PARAMETERS, "tendon_strain_at_fmax")
+N_PARAMS = size(PARAMETERS)
 
-# Integer options.
-O_TENDON = 0  # 0 stiff, 1 elastic (equilibrium by Brent)
-O_TENDON_CURVE = 1  # 0 analytic (appendix), 1 spline in curve row C_TENDON
-O_CEINMS = 2  # 0 nmbc, 1 CEINMS-RT's fibre velocity, thickness and force recomputation
-O_ACTIVATION = 3  # 0 exponential only, 1 CEINMS second-order neural recursion first
-O_STIFFNESS = 4  # 1: compute the MTU stiffness (else NaN)
-N_OPTIONS = 5
+O_TENDON = row(OPTIONS, "tendon")
+O_TENDON_CURVE = row(OPTIONS, "tendon_curve")
+O_CEINMS = row(OPTIONS, "ceinms")
+O_ACTIVATION = row(OPTIONS, "activation")
+O_STIFFNESS = row(OPTIONS, "stiffness")
+N_OPTIONS = size(OPTIONS)
 
-# Float settings.
-S_SHIFT = 0  # L_opt(a) = L_opt (S_SHIFT (1 - a) + 1)  (CEINMS percentageChange)
-S_VMAX = 1  # maximum contraction velocity, L_opt/s (normalises and clamps the velocity)
-S_XTOL = 2  # Brent's absolute tolerance on the fibre length, m
-S_LO = 3  # bracket low end, × L_opt
-S_HI = 4  # bracket high end, × L_opt
-N_SETTINGS = 5
+S_SHIFT = row(SETTINGS, "fiber_length_shift")
+S_VMAX = row(SETTINGS, "max_contraction_velocity")
+S_XTOL = row(SETTINGS, "tolerance")
+S_LO = row(SETTINGS, "bracket_low")
+S_HI = row(SETTINGS, "bracket_high")
+N_SETTINGS = size(SETTINGS)
 
 # Curve rows.
 C_ACTIVE = 0
@@ -69,14 +84,13 @@ C_VELOCITY = 2
 C_TENDON = 3
 
 # Status bits.
-ST_OK = 0
-ST_NO_BRACKET = 1  # the force residual has the same sign at both bracket ends
-ST_NO_CONVERGENCE = 2  # Brent's iteration limit reached
-ST_INVALID = 4  # non-finite input (length, activation, time step)
-ST_SHORT = 8  # MTU shorter than tendon slack length: fibre cannot fit, force 0
+ST_OK = int(Status.OK)
+ST_NO_BRACKET = int(Status.NO_BRACKET)
+ST_NO_CONVERGENCE = int(Status.NO_CONVERGENCE)
+ST_INVALID = int(Status.INVALID)
+ST_SHORT = int(Status.SHORT)
 
-# CEINMS-RT keeps the last 15 fibre lengths to differentiate (CircularVector DEFAULT_MAX_SIZE).
-TRACE_SIZE = 15
+TRACE_SIZE = TRACE.shape[0]  # fibre lengths CEINMS-RT differentiates
 BRENT_MAXITER = 100
 
 TOE_STRAIN = 0.0127
@@ -1054,6 +1068,28 @@ def _emg_floor(time, x, rise, out):
         out[i] = _floor_weight(elapsed) * b
 
 
+# For other packages' kernels (re-exported by nmbc.muscle.kernels): a unit's parameters read
+# by name here, so that no row number leaves this file.
+@jit(inline="always", error_model="numpy")
+def _unit_activation(time, u, P, m, mode, out):
+    """:func:`_activation_trajectory` of muscle ``m`` with its parameters from ``P``."""
+    _activation_trajectory(
+        time, u, P[P_SHAPE, m], P[P_C1, m], P[P_C2, m], P[P_DELAY, m], mode, out
+    )  # fmt: skip
+
+
+@jit(inline="always")
+def _activation_mode(opts):
+    """The activation option of ``opts`` (0 exponential, 1 recursive first)."""
+    return opts[O_ACTIVATION]
+
+
+@jit(inline="always")
+def _optimal_fiber_length(prm):
+    """The optimal fibre length (m) of one unit's parameter column ``prm``."""
+    return prm[P_LOPT]
+
+
 @jit(error_model="numpy")
 def _activations(time, u, P, mode, out):
     """Activation of every muscle; ``u`` and ``out`` are ``(n_muscles, n_frames)``."""
@@ -1066,19 +1102,18 @@ def _activations(time, u, P, mode, out):
 # ----------------------------------------------------------------------------------------------
 # Streaming: one frame of the whole model in one call, with a committed and a tentative state.
 
-# Rows of the per-muscle state S[N_STATE, n_muscles].
-SS_LENGTH = 0  # committed fibre length, m
-SS_HAS = 1  # 1 once a frame has been committed
-SS_U1 = 2  # neural excitation one frame back (recursion)
-SS_U2 = 3  # neural excitation two frames back
-SS_VELOCITY = 4  # committed fibre velocity, m/s
-N_STATE = 5
+# The per-muscle state S[N_STATE, n_muscles] and the ring counters ring[N_RING] of a stream.
+SS_LENGTH = row(STATE, "fiber_length")
+SS_HAS = row(STATE, "has_frame")
+SS_U1 = row(STATE, "excitation_1")
+SS_U2 = row(STATE, "excitation_2")
+SS_VELOCITY = row(STATE, "fiber_velocity")
+N_STATE = size(STATE)
 
-# Integer counters of the shared ring buffers ring[N_RING].
-R_TIME_COUNT = 0  # fibre-length trace points held (CEINMS velocity)
-R_DELAY_COUNT = 1  # excitation history samples held
-R_DELAY_HEAD = 2  # index of the newest excitation sample
-N_RING = 3
+R_TIME_COUNT = row(RING, "trace_count")
+R_DELAY_COUNT = row(RING, "delay_count")
+R_DELAY_HEAD = row(RING, "delay_head")
+N_RING = size(RING)
 
 
 @jit(inline="always", error_model="numpy")
@@ -1108,16 +1143,16 @@ def _delayed_from_ring(hist_u, hist_t, ring, m, t_now, e_now, delay):
 
 
 # Rows of the per-muscle output block out[N_OUT, n_muscles] of a streaming step.
-X_FORCE = 0
-X_ACTIVATION = 1
-X_EXCITATION = 2
-X_LENGTH = 3
-X_VELOCITY = 4
-X_STRAIN = 5
-X_PENNATION = 6
-X_STIFFNESS = 7
-X_STATUS = 8
-N_OUT = 9
+X_FORCE = row(OUTPUTS, "force")
+X_ACTIVATION = row(OUTPUTS, "activation")
+X_EXCITATION = row(OUTPUTS, "excitation")
+X_LENGTH = row(OUTPUTS, "fiber_length")
+X_VELOCITY = row(OUTPUTS, "fiber_velocity")
+X_STRAIN = row(OUTPUTS, "tendon_strain")
+X_PENNATION = row(OUTPUTS, "pennation_angle")
+X_STIFFNESS = row(OUTPUTS, "stiffness")
+X_STATUS = row(OUTPUTS, "status")
+N_OUT = size(OUTPUTS)
 
 
 @jit(error_model="numpy")

@@ -19,36 +19,55 @@ import numpy as np
 
 from nmbc.errors import ConfigError
 from nmbc.muscle import _kernels as kern
+from nmbc.muscle import _layout as layout
 
 __all__ = ["activation_trajectory", "exponential_activation", "neural_recursion"]
 
 
 def exponential_activation(u: np.ndarray | float, shape: np.ndarray | float) -> np.ndarray:
-    """Activation from excitation ``u`` (dimensionless) for shape factor ``shape`` (E).
+    """Activation from excitation ``u`` (dimensionless) for shape factor ``shape`` (E):
+    (e^{E u} − 1) / (e^{E} − 1), u itself in the limit E → 0 (the compiled model's own
+    function, element by element).
 
     Broadcasts ``u`` against ``shape`` (e.g. ``(n_frames, n_muscles)`` against ``(n_muscles,)``).
     """
-    u = np.asarray(u, dtype=float)
-    e = np.asarray(shape, dtype=float)
-    small = np.abs(e) < 1e-10
-    safe = np.where(small, 1.0, e)
-    exact = np.expm1(safe * u) / np.expm1(safe)
-    return np.where(small, u * (1.0 + 0.5 * e * (u - 1.0)), exact)
+    u_b, e_b = np.broadcast_arrays(np.asarray(u, dtype=float), np.asarray(shape, dtype=float))
+    # Each element is a one-frame "muscle" of the kernel, with its own shape factor.
+    out = _run_activations(
+        np.zeros(1), u_b.reshape(-1, 1), {"shape_factor": e_b.reshape(-1)}, recursive=False
+    )
+    return out.reshape(u_b.shape)
 
 
 def neural_recursion(e: np.ndarray, c1: float, c2: float) -> np.ndarray:
-    """CEINMS second-order recursion of an excitation sequence ``e`` (frames along axis 0)."""
+    """CEINMS second-order recursion of an excitation sequence ``e`` (frames along axis 0):
+    u_n = α e_n − β1 u_{n−1} − β2 u_{n−2}, β1 = C1 + C2, β2 = C1 C2, α = 1 + β1 + β2, started
+    at rest (u = e_0); the compiled model's recursion (with a linear activation, E = 0)."""
     if not (abs(c1) < 1 and abs(c2) < 1):
         raise ConfigError(f"c1 and c2 must lie in (-1, 1) for a stable recursion, got {c1}, {c2}")
     e = np.asarray(e, dtype=float)
-    b1, b2 = c1 + c2, c1 * c2
-    alpha = 1.0 + b1 + b2
-    out = np.empty_like(e)
-    u1 = u2 = e[0]
-    for i in range(e.shape[0]):
-        un = alpha * e[i] - b1 * u1 - b2 * u2
-        out[i] = un
-        u2, u1 = u1, un
+    flat = e.reshape(e.shape[0], -1).T  # one "muscle" per column of e
+    n = flat.shape[0]
+    out = _run_activations(
+        np.arange(e.shape[0], dtype=float), flat,
+        {"shape_factor": np.zeros(n), "c1": np.full(n, c1), "c2": np.full(n, c2)},
+        recursive=True,
+    )  # fmt: skip
+    return out.T.reshape(e.shape)
+
+
+def _run_activations(
+    time: np.ndarray, u: np.ndarray, values: dict[str, np.ndarray], recursive: bool
+) -> np.ndarray:
+    """The activation kernel on excitations ``u`` ``(n_muscles, n_frames)`` with the
+    parameters ``values`` by name (the others 0: no delay); returns ``(n_muscles, n_frames)``."""
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    P = np.zeros((layout.size(layout.PARAMETERS), u.shape[0]))
+    for name, value in values.items():
+        P[layout.row(layout.PARAMETERS, name)] = value
+    out = np.empty_like(u)
+    t = np.ascontiguousarray(time, dtype=np.float64)  # the layout every caller passes
+    kern._activations(t, u, P, 1 if recursive else 0, out)
     return out
 
 
@@ -80,14 +99,17 @@ def activation_trajectory(
     numpy.ndarray
         Activations, shape ``(n_frames, n_muscles)``.
     """
-    u = np.ascontiguousarray(np.asarray(excitation, dtype=float).T)
+    u = np.asarray(excitation, dtype=float).T
     m = u.shape[0]
-    P = np.zeros((kern.N_PARAMS, m))
-    P[kern.P_SHAPE] = shape
-    P[kern.P_C1] = -0.5 if c1 is None else c1
-    P[kern.P_C2] = -0.5 if c2 is None else c2
-    P[kern.P_DELAY] = 0.0 if delay is None else delay
-    out = np.empty_like(u)
-    t = np.ascontiguousarray(time, dtype=np.float64)  # the layout every caller passes
-    kern._activations(t, u, P, 1 if recursive else 0, out)
-    return out.T
+    values = {
+        "shape_factor": shape,
+        "c1": -0.5 if c1 is None else c1,
+        "c2": -0.5 if c2 is None else c2,
+        "delay": 0.0 if delay is None else delay,
+    }
+    return _run_activations(
+        time,
+        u,
+        {k: np.broadcast_to(np.asarray(v, dtype=float), (m,)) for k, v in values.items()},
+        recursive,
+    ).T

@@ -41,24 +41,45 @@ import numpy as np
 
 from nmbc.errors import ConfigError, EquilibriumError
 from nmbc.muscle import _kernels as kern
+from nmbc.muscle import _layout as layout
 from nmbc.muscle.curves import CurveSet
 
 __all__ = [
+    "OUTPUT_NAMES",
+    "PARAMETER_NAMES",
     "STATUS_BITS",
+    "TENDON_STRAIN_AT_FMAX",
     "MuscleTendonOptions",
     "MuscleTendonParams",
     "MuscleTendonTrajectory",
     "MuscleTendonUnits",
+    "activation_parameters",
     "describe_status",
+    "option",
+    "output_row",
+    "parameter_row",
+    "ring_counter",
+    "setting",
+    "stream_sizes",
+    "velocity_weights",
 ]
 
 #: Status bits of a unit's frame, by name.
 STATUS_BITS = {
-    "no_bracket": kern.ST_NO_BRACKET,
-    "no_convergence": kern.ST_NO_CONVERGENCE,
-    "invalid_input": kern.ST_INVALID,
-    "shorter_than_slack": kern.ST_SHORT,
+    "no_bracket": int(layout.Status.NO_BRACKET),
+    "no_convergence": int(layout.Status.NO_CONVERGENCE),
+    "invalid_input": int(layout.Status.INVALID),
+    "shorter_than_slack": int(layout.Status.SHORT),
 }
+
+#: Tendon strain at F_max of the published tendon curve (3.30 %).
+TENDON_STRAIN_AT_FMAX: float = kern.TENDON_STRAIN_AT_FMAX
+
+#: The packed per-muscle parameters' names, in their row order (:meth:`MuscleTendonParams.
+#: packed`); the names are :class:`MuscleTendonParams`' fields.
+PARAMETER_NAMES: tuple[str, ...] = tuple(layout.PARAMETERS.names)
+#: A streaming frame's per-muscle outputs, in their row order.
+OUTPUT_NAMES: tuple[str, ...] = tuple(layout.OUTPUTS.names)
 
 
 def describe_status(status: int) -> str:
@@ -67,19 +88,85 @@ def describe_status(status: int) -> str:
     return "+".join(names) if names else "ok"
 
 
-_PARAM_FIELDS = (
-    ("max_isometric_force", kern.P_FMAX),
-    ("optimal_fiber_length", kern.P_LOPT),
-    ("tendon_slack_length", kern.P_LTS),
-    ("pennation_angle", kern.P_PENN),
-    ("damping", kern.P_DAMP),
-    ("shape_factor", kern.P_SHAPE),
-    ("strength", kern.P_STRENGTH),
-    ("c1", kern.P_C1),
-    ("c2", kern.P_C2),
-    ("delay", kern.P_DELAY),
-    ("tendon_strain_at_fmax", kern.P_TSTRAIN),
-)
+def parameter_row(P: np.ndarray, name: str) -> np.ndarray:
+    """The row of parameter ``name`` (one of :data:`PARAMETER_NAMES`) of a packed parameter
+    matrix ``P`` (:meth:`MuscleTendonParams.packed`): a view, one entry per unit."""
+    return P[_row(layout.PARAMETERS, name, "muscle parameter")]
+
+
+def output_row(out: np.ndarray, name: str) -> np.ndarray:
+    """The row of output ``name`` (one of :data:`OUTPUT_NAMES`) of a streaming frame's
+    per-muscle output block: a view, one entry per unit."""
+    return out[_row(layout.OUTPUTS, name, "muscle output")]
+
+
+def setting(sets: np.ndarray, name: str, value: float | None = None) -> float:
+    """The solver setting ``name`` of a packed settings array (:meth:`MuscleTendonOptions.
+    packed`), set to ``value`` first if given (e.g. ``"max_contraction_velocity"``)."""
+    return float(_access(layout.SETTINGS, sets, name, value, "model setting"))
+
+
+def option(opts: np.ndarray, name: str, value: int | None = None) -> int:
+    """The model switch ``name`` of a packed options array (:meth:`MuscleTendonOptions.
+    packed`), set to ``value`` first if given: ``"tendon"`` (1 elastic), ``"tendon_curve"``
+    (1 the curve set's spline), ``"ceinms"``, ``"activation"`` (1 recursive), ``"stiffness"``."""
+    return int(_access(layout.OPTIONS, opts, name, value, "model option"))
+
+
+def ring_counter(ring: np.ndarray, name: str, value: int | None = None) -> int:
+    """The counter ``name`` of a stream's ring buffers (``"trace_count"``: fibre-length trace
+    points held; ``"delay_count"``, ``"delay_head"``: the excitation history's), set to
+    ``value`` first if given."""
+    return int(_access(layout.RING, ring, name, value, "ring counter"))
+
+
+def activation_parameters(P: np.ndarray, m: int) -> tuple[float, float, float, float]:
+    """Unit ``m``'s ``(shape_factor, c1, c2, delay)`` in a packed parameter matrix ``P``: the
+    parameters of the activation kernel, in its order."""
+    return tuple(  # type: ignore[return-value]
+        float(parameter_row(P, name)[m]) for name in ("shape_factor", "c1", "c2", "delay")
+    )
+
+
+def stream_sizes() -> dict[str, int]:
+    """The sizes of a streaming model's per-muscle blocks, by the names of
+    :data:`nmbc.model._layout.SIZES`: parameter, setting and option entries, rows of the
+    committed state and of the outputs, ring counters, fibre-length trace points."""
+    return {
+        "params": layout.size(layout.PARAMETERS),
+        "settings": layout.size(layout.SETTINGS),
+        "options": layout.size(layout.OPTIONS),
+        "state_rows": layout.size(layout.STATE),
+        "out_rows": layout.size(layout.OUTPUTS),
+        "ring": layout.size(layout.RING),
+        "trace": int(layout.TRACE.shape[0]),
+    }
+
+
+def velocity_weights(
+    time: np.ndarray, opts: np.ndarray, offsets: np.ndarray | None = None
+) -> np.ndarray:
+    """The fibre-velocity weights the trajectory kernels take for the frame times ``time``
+    (s; trials ``offsets[t]:offsets[t + 1]``, default one): CEINMS-RT's spline weights
+    ``(n_frames, trace points)`` when the options ``opts`` reproduce CEINMS-RT, else an empty
+    table (nmbc's velocity needs none)."""
+    if option(opts, "ceinms") == 1:
+        return kern.trace_table(time, offsets)
+    return kern.no_trace_table()
+
+
+def _access(block: np.dtype, arr: np.ndarray, name: str, value: float | None, what: str):
+    i = _row(block, name, what)
+    if value is not None:
+        arr[i] = value
+    return arr[i]
+
+
+def _row(block: np.dtype, name: str, what: str) -> int:
+    try:
+        return layout.row(block, name)
+    except KeyError:
+        raise ConfigError(f"unknown {what} '{name}' (have {', '.join(block.names)})") from None
 
 
 @dataclass(frozen=True)
@@ -130,7 +217,7 @@ class MuscleTendonParams:
     def __post_init__(self) -> None:
         if np.size(self.tendon_strain_at_fmax) == 0 and len(self.names):
             object.__setattr__(
-                self, "tendon_strain_at_fmax", np.full(len(self.names), kern.TENDON_STRAIN_AT_FMAX)
+                self, "tendon_strain_at_fmax", np.full(len(self.names), TENDON_STRAIN_AT_FMAX)
             )
 
     @classmethod
@@ -148,10 +235,10 @@ class MuscleTendonParams:
             "c1": -0.5,
             "c2": -0.5,
             "delay": 0.0,
-            "tendon_strain_at_fmax": kern.TENDON_STRAIN_AT_FMAX,
+            "tendon_strain_at_fmax": TENDON_STRAIN_AT_FMAX,
         }
         values = {}
-        for name, _ in _PARAM_FIELDS:
+        for name in PARAMETER_NAMES:
             if name in columns:
                 arr = np.array(columns.pop(name), dtype=float).reshape(-1)
             elif name in defaults:
@@ -171,11 +258,19 @@ class MuscleTendonParams:
         return len(self.names)
 
     def packed(self) -> np.ndarray:
-        """Parameter matrix ``(N_PARAMS, n_units)`` for the kernels."""
-        P = np.empty((kern.N_PARAMS, self.n_units))
-        for name, row in _PARAM_FIELDS:
+        """Parameter matrix ``(n_parameters, n_units)`` for the kernels, one row per name of
+        :data:`PARAMETER_NAMES` (:func:`parameter_row`)."""
+        P = np.empty((layout.size(layout.PARAMETERS), self.n_units))
+        for row, name in enumerate(layout.PARAMETERS.names):
             P[row] = getattr(self, name)
         return P
+
+    @classmethod
+    def from_packed(cls, names: Sequence[str], P: np.ndarray) -> MuscleTendonParams:
+        """The parameters of a packed matrix ``P`` (:meth:`packed`) of the units ``names``."""
+        return cls.from_columns(
+            names, **{name: np.array(P[row]) for row, name in enumerate(layout.PARAMETERS.names)}
+        )
 
     def index(self, name: str) -> int:
         """Position of a unit by name."""
@@ -189,7 +284,7 @@ class MuscleTendonParams:
         i = self.index(name)
         changes = {}
         for key, val in values.items():
-            if key not in dict(_PARAM_FIELDS):
+            if key not in PARAMETER_NAMES:
                 raise ConfigError(f"unknown muscle parameter '{key}'")
             arr = np.array(getattr(self, key), dtype=float)
             arr[i] = val
@@ -198,7 +293,7 @@ class MuscleTendonParams:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the unit and parameter for impossible values."""
-        for name, _ in _PARAM_FIELDS:
+        for name in PARAMETER_NAMES:
             arr = np.asarray(getattr(self, name), dtype=float)
             bad = ~np.isfinite(arr)
             if bad.any():
@@ -292,7 +387,7 @@ class MuscleTendonOptions:
     def velocity_frames(self) -> int:
         """Past frames of fibre length the fibre velocity is computed from: 1 (the difference
         with the previous frame), or CEINMS-RT's spline trace of ``TRACE_SIZE`` points."""
-        return int(kern.TRACE_SIZE) if self.ceinms else 1
+        return int(layout.TRACE.shape[0]) if self.ceinms else 1
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` for unknown choices or impossible values."""
@@ -325,21 +420,25 @@ class MuscleTendonOptions:
             )
 
     def packed(self, stiffness: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """``(opts[N_OPTIONS] int64, sets[N_SETTINGS] float64)`` for the kernels.
+        """``(opts, sets)`` for the kernels: the switches (int64) and the solver's settings
+        (float64), named by :func:`option` and :func:`setting`.
 
         ``stiffness``: compute the MTU stiffness (a few more curve evaluations per frame).
         """
-        opts = np.zeros(kern.N_OPTIONS, dtype=np.int64)
-        opts[kern.O_TENDON] = 1 if self.tendon == "elastic" else 0
-        opts[kern.O_TENDON_CURVE] = 1 if self.tendon_curve == "ceinms" else 0
-        opts[kern.O_CEINMS] = 1 if self.ceinms else 0
-        opts[kern.O_ACTIVATION] = 1 if self.activation == "recursive" else 0
-        opts[kern.O_STIFFNESS] = 1 if stiffness else 0
-        sets = np.zeros(kern.N_SETTINGS)
-        sets[kern.S_SHIFT] = self.optimal_fiber_length_shift
-        sets[kern.S_VMAX] = self.max_contraction_velocity
-        sets[kern.S_XTOL] = self.tolerance
-        sets[kern.S_LO], sets[kern.S_HI] = self.bracket
+        flags = np.zeros((), dtype=layout.OPTIONS)
+        flags["tendon"] = 1 if self.tendon == "elastic" else 0
+        flags["tendon_curve"] = 1 if self.tendon_curve == "ceinms" else 0
+        flags["ceinms"] = 1 if self.ceinms else 0
+        flags["activation"] = 1 if self.activation == "recursive" else 0
+        flags["stiffness"] = 1 if stiffness else 0
+        values = np.zeros((), dtype=layout.SETTINGS)
+        values["fiber_length_shift"] = self.optimal_fiber_length_shift
+        values["max_contraction_velocity"] = self.max_contraction_velocity
+        values["tolerance"] = self.tolerance
+        values["bracket_low"], values["bracket_high"] = self.bracket
+        # The kernels take plain arrays, one element per field in field order.
+        opts = np.array(flags.tolist(), dtype=np.int64)
+        sets = np.array(values.tolist(), dtype=np.float64)
         return opts, sets
 
     def curves(self) -> CurveSet:
@@ -366,7 +465,8 @@ class MuscleTendonTrajectory:
     stiffness
         Quasi-static MTU stiffness along its line of action, N/m.
     status
-        ``ST_*`` bits per frame and unit (0 = fine); see :func:`describe_status`.
+        Status bits (:data:`STATUS_BITS`) per frame and unit (0 = fine); see
+        :func:`describe_status`.
     """
 
     force: np.ndarray
@@ -414,7 +514,7 @@ class MuscleTendonUnits:
             raise ConfigError("tendon_curve 'ceinms' needs a tendon spline in the curve set")
         opts, sets = self.options.packed()
         if curves.tendon is not None:
-            opts[kern.O_TENDON_CURVE] = 1
+            option(opts, "tendon_curve", 1)
         return self.params.packed(), opts, sets, curves.packed()
 
     def activations(self, time: np.ndarray, excitations: np.ndarray) -> np.ndarray:
@@ -423,7 +523,7 @@ class MuscleTendonUnits:
         P, opts, _, _ = self._packed()
         u = np.ascontiguousarray(exc.T)
         out = np.empty_like(u)
-        kern._activations(time, u, P, int(opts[kern.O_ACTIVATION]), out)
+        kern._activations(time, u, P, option(opts, "activation"), out)
         return out.T
 
     def simulate(
