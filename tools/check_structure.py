@@ -63,15 +63,6 @@ _CAPS = re.compile(r"^[A-Z][A-Z0-9_]*$")
 
 #: (importing module, private module of another package) pairs.
 KERNELS_ALLOWED: dict[tuple[str, str], str] = {
-    ("nmbc.model._kernels", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.model.emgdriven", "nmbc.muscle._kernels"): "model step helper",
-    ("nmbc.runtime._command", "nmbc.control._kernels"): "runtime18",
-    ("nmbc.runtime._command", "nmbc.model._kernels"): "runtime18",
-    (
-        "nmbc.runtime._kernels",
-        "nmbc.control._kernels",
-    ): "runtime18: the actuator tick both paths call",
-    ("nmbc.runtime.stages", "nmbc.control._kernels"): "runtime18: the assistance's per-tick kernel",
     ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",
 }
 

@@ -20,7 +20,7 @@ import numpy as np
 from nmbc._numba import jit
 from nmbc.geometry.kernels import evaluate_pose
 from nmbc.model._layout import unpack
-from nmbc.muscle._kernels import _model_step
+from nmbc.muscle.kernels import model_step as _model_step
 
 __all__ = [
     "BAND_DOF", "MEMBER_SLICE", "RESIDUAL_BIN", "_ensemble_frame", "_frame", "_model_step_packed",
@@ -50,7 +50,7 @@ BAND_DOF = np.dtype(
 # linked module again in each caller).
 @jit(inline="always", error_model="numpy")
 def _step(exc, dt, t_now, b, do_commit):
-    """:func:`nmbc.muscle._kernels._model_step` on the named blocks ``b``
+    """:func:`nmbc.muscle.kernels.model_step` on the named blocks ``b``
     (:class:`nmbc.model._layout.ModelBuffers`); returns the number of muscles with a non-zero
     status."""
     return _model_step(exc, b.inv_mvc, b.clip[0], b.weights, b.lengths, b.moment_arms,

@@ -71,7 +71,7 @@ class ModelBuffers(NamedTuple):
     torques: np.ndarray  # (dofs,) joint torques of the last frame, N·m
     lengths: np.ndarray  # (geometry_muscles,) MTU lengths at the frame's pose, m
     moment_arms: np.ndarray  # (geometry_muscles, coordinates) moment arms, m
-    floor: np.ndarray  # (6, inputs) EMG floor state (see nmbc.muscle._kernels._model_step)
+    floor: np.ndarray  # (6, inputs) EMG floor state (see nmbc.muscle.kernels.model_step)
     # int64 blocks
     options: np.ndarray  # (options,) model options
     curve_sizes: np.ndarray  # (4,) break points used per curve row

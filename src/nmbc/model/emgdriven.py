@@ -44,7 +44,7 @@ from nmbc.io.sto import Table, write_table
 from nmbc.io.trial import Signals, Trial
 from nmbc.model import _layout as layout
 from nmbc.model.subject import Subject, load_subject
-from nmbc.muscle import _kernels as kern
+from nmbc.muscle import kernels as kern
 from nmbc.muscle import mtu
 from nmbc.muscle.curves import CurveSet
 from nmbc.muscle.mtu import MuscleTendonOptions, MuscleTendonParams, describe_status
@@ -329,7 +329,7 @@ class EmgDrivenModel:
 
         Negative samples are set to 0 (``[emg] below_zero = "clip"``, the default) or kept;
         with ``[emg] floor_rise`` set, each channel's running floor is subtracted
-        (:func:`nmbc.muscle._kernels._emg_floor`: it follows every drop at once and rises at most
+        (:func:`nmbc.muscle.kernels.emg_floor`: it follows every drop at once and rises at most
         ``floor_rise`` per second, so a constant offset of the recording is removed from the
         first quiet phase on; its subtraction ramps in over the first
         ``FLOOR_SETTLE_S`` = 0.5 s, before which the floor cannot be known); then samples above 1
@@ -516,11 +516,11 @@ class EmgDrivenModel:
         P, opts, sets, (bx, cf, sz) = self._packed(stiffness=want_k)
         U = np.ascontiguousarray(exc.T)
         A = np.empty_like(U)
-        kern._activations(t, U, P, mtu.option(opts, "activation"), A)
+        kern.activations(t, U, P, mtu.option(opts, "activation"), A)
         L = np.ascontiguousarray(lmt.T)
         outs = [np.empty_like(L) for _ in range(6)]
         status = np.zeros(L.shape, dtype=np.int64)
-        kern._estimate_muscles(t, L, A, P, opts, sets, bx, cf, sz, *outs, status)
+        kern.estimate_muscles(t, L, A, P, opts, sets, bx, cf, sz, *outs, status)
         force, length, velocity, strain, penn, kmtu = (o.T for o in outs)
         status = status.T
         torque = np.einsum("nm,nmd->nd", force, ma)
@@ -620,10 +620,10 @@ class EmgDrivenModel:
         # CEINMS-RT's velocity weights depend on the times only: once for all muscles.
         wtab = mtu.velocity_weights(t, opts)
         for i in idx:
-            kern._activation_trajectory(
+            kern.activation_trajectory(
                 t, prepared.excitations[i], *mtu.activation_parameters(P, i), mode, act
             )
-            n_bad += kern._muscle_trajectory(
+            n_bad += kern.muscle_trajectory(
                 t, prepared.lengths[i], act, np.ascontiguousarray(P[:, i]), opts, sets, bx, cf, sz,
                 wtab, np.int64(0), out[i], *scratch, status,
             )  # fmt: skip
@@ -645,12 +645,12 @@ def emg_floor(time: np.ndarray, excitations: np.ndarray, rise: float) -> np.ndar
     """What the running floor subtracts from each column of ``excitations`` ``(n_frames,
     n_channels)`` over ``time`` (s): ``w_n b_n`` with ``b_0 = x_0``, ``b_n = min(x_n, b_{n−1} +
     rise · Δt)`` (``rise`` in excitation per s) and ``w_n = min(1, (t_n − t_0) / 0.5 s)``
-    (:func:`nmbc.muscle._kernels._emg_floor`)."""
+    (:func:`nmbc.muscle.kernels.emg_floor`)."""
     x = np.ascontiguousarray(np.asarray(excitations, dtype=float).T)
     t = np.ascontiguousarray(time, dtype=float)
     out = np.empty_like(x)
     for c in range(x.shape[0]):
-        kern._emg_floor(t, x[c], rise, out[c])
+        kern.emg_floor(t, x[c], rise, out[c])
     return out.T
 
 
@@ -1025,7 +1025,7 @@ class ModelStepper:
         """Commit the frame computed by the last :meth:`try_step`."""
         if self._pending is None:
             raise ConfigError("commit() needs a try_step() first")
-        kern._commit(
+        kern.commit(
             self._S, self._S_new, self._ring, self._hist_u, self._hist_t, self._tr_t, self._tr_l,
             self._pending, self._out, mtu.option(self._opts, "ceinms") == 1,
         )  # fmt: skip

@@ -18,7 +18,7 @@ GIL with the model's frames; compiled and GIL-free, a tick is a few µs and only
 own wake-up latency is left.
 
 With the EMG-driven model the kernel also steps the model (the fused frame kernel of
-``nmbc.model._kernels`` on the stepper's own buffers) on the frames the Python side queues in
+``nmbc.model.kernels.frame`` on the stepper's own buffers) on the frames the Python side queues in
 a job ring, and passes each estimate through :func:`estimate_gate` before the command uses it;
 results go back through a result ring (see :func:`command_loop`). The cached compilation of
 the loop contains those kernels; nmbc's cache key covers every kernel file (:mod:`nmbc._cache`).
@@ -49,11 +49,11 @@ from enum import IntEnum
 import numpy as np
 
 from nmbc._numba import jit
-from nmbc.control import _kernels as ck
-from nmbc.model import _kernels as mk
+from nmbc.control import kernels as ck
+from nmbc.model import kernels as mk
 from nmbc.runtime._kernels import _actuator_step
 
-_model_frame = mk._frame
+_model_frame = mk.frame
 
 
 __all__ = [
@@ -172,11 +172,11 @@ def command_tick(
             age = 0.0
     if tripped:
         for i in range(n):
-            ck._assistance_trip(a_s[i])
+            ck.assistance_trip(a_s[i])
     faulted = -1
     for i in range(n):
         torque = est[i] if have_est else 0.0
-        targets[i] = ck._assistance_step(a_p[i], a_s[i], torque, age)
+        targets[i] = ck.assistance_step(a_p[i], a_s[i], torque, age)
         if not tripped and faulted < 0 and a_s[i].fault != ck.AssistanceFault.NONE:
             faulted = i
     zero = tripped or stopping or faulted >= 0
@@ -410,7 +410,7 @@ def command_loop(sh, assistance, actuator, model, io):
         t_wake = _now(gettime, ts)
         if st.reset != 0:
             for k in range(n):
-                ck._assistance_reset(a_s[k])
+                ck.assistance_reset(a_s[k])
             st.fault = 0
             st.tripped = 0
             st.model_fault = 0

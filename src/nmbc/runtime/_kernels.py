@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from nmbc._numba import jit
-from nmbc.control import _kernels as ck
+from nmbc.control import kernels as ck
 
 
 class RowCheck(IntEnum):
@@ -310,7 +310,7 @@ def _actuator_tick(c_p, c_s, p_pp, p_ad, p_bd, p_cbar, p_dbar, p_x, p_pending, p
     for k in range(command.shape[0]):
         ld = load[k]
         v = (ld.pos - ld.theta) * p_pp[k].fs
-        out[k] = ck._closed_loop_tick(
+        out[k] = ck.closed_loop_tick(
             c_p[k], c_s[k], p_pp[k], p_ad[k], p_bd[k], p_cbar[k], p_dbar[k], p_x[k],
             p_pending[k], command[k], v, p_out[k],
         )  # fmt: skip

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from nmbc.control import _kernels as ck
+from nmbc.control import kernels as ck
 from nmbc.control.assistance import AssistanceFault, AssistanceParams, BilateralAssistance
 from nmbc.errors import ConfigError
 
@@ -298,7 +298,7 @@ class ControlAssistance:
         """Step scratch copies with zero torque (touches :meth:`step`'s code; the real state
         is untouched; see ``RealtimeLoop.warm_up``)."""
         self._warm_s[:] = np.zeros_like(self._warm_s)
-        ck._assistance_sides(self._warm_p, self._warm_s, self._warm_in, 0.0, self._warm_out)
+        ck.assistance_sides(self._warm_p, self._warm_s, self._warm_in, 0.0, self._warm_out)
 
     def compiled_parts(self) -> tuple[np.ndarray, np.ndarray, None]:
         """The sides' parameter and state rows (the live arrays, no copies) for the compiled
@@ -307,7 +307,7 @@ class ControlAssistance:
 
     def step(self, biological: np.ndarray, age: float) -> np.ndarray:
         """Commands (N·m) for the biological torques of :attr:`dof_names`, ``age`` s old."""
-        n = ck._assistance_sides(self._p, self._s, biological, float(age), self._out)
+        n = ck.assistance_sides(self._p, self._s, biological, float(age), self._out)
         if n != self._n_faulted:
             if n > self._n_faulted:
                 log.warning("assistance fault, command latched to 0: %s", self.fault_reason)
