@@ -165,3 +165,29 @@ def test_a_candidate_fitted_in_the_child_is_validated_and_crosses_back(start_sub
         est = EmgDrivenModel(subj).estimate(lead).torques[DOF][first:]
         assert got[DOF] == pytest.approx(rule_scores(held, {DOF: est})[DOF]["r2"], abs=1e-9)
     assert st.last_heldout_r2 == rec.r2_candidate
+
+
+def test_the_ring_counters_are_published_and_read_behind_a_memory_fence() -> None:
+    """The ring's order must hold on weakly ordered processors (ARM), where plain numpy stores
+    may become visible out of order: the compiled counter accesses carry a hardware fence
+    (LLVM's ``fence seq_cst``, lowered to ``mfence``/``dmb ish``) on the right side of the
+    access: before the store that publishes, after the load that acquires."""
+    from nmbc.calibration import _kernels as ck
+
+    counters = np.zeros(2, dtype=np.int64)
+    ck._ring_publish(counters, 1, 7)
+    assert counters.tolist() == [0, 7] and ck._ring_read(counters, 1) == 7
+    import numba
+
+    def ir_of(kernel, *args) -> str:
+        fresh = numba.njit(kernel.py_func)  # uncached: numba inspects only code it compiled
+        fresh(*args)
+        ir = fresh.inspect_llvm(fresh.signatures[0])
+        return ir[ir.index("define") :]
+
+    body = ir_of(ck._ring_publish, counters, 0, 3)
+    assert body.index("fence seq_cst") < body.index("store i64"), "fence, then the store"
+    body = ir_of(ck._ring_read, counters, 0)
+    assert "fence seq_cst" in body
+    loads = [i for i in range(len(body)) if body.startswith("load i64", i)]
+    assert loads and min(loads) < body.index("fence seq_cst"), "the load, then the fence"

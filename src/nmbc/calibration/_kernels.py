@@ -33,7 +33,8 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
-from numba import prange
+from numba import prange, types
+from numba.extending import intrinsic
 
 from nmbc._numba import jit
 from nmbc.muscle import kernels as mk
@@ -347,3 +348,37 @@ def _sum_ordered(x):
     for i in range(x.shape[0]):
         s += x[i]
     return s
+
+
+# -- the online calibration's shared-memory ring (nmbc.calibration.online_process) -------------
+# One writer process and one reader process share a row ring and two counters. A counter store
+# must not become visible before the stores (rows written, or rows read) that precede it, and a
+# counter load must precede the loads and stores after it: on x86 plain stores and loads keep
+# that order, on ARM (the boards exoskeleton controllers run on) they need fences. numpy has
+# none, so the counters are published and read here, next to a full hardware fence.
+
+
+@intrinsic
+def _fence(typingctx):
+    """A sequentially consistent memory fence (LLVM ``fence seq_cst``)."""
+
+    def codegen(context, builder, signature, args):
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+
+
+@jit
+def _ring_publish(counters, index, value):
+    """``counters[index] = value`` after every memory access before it (release)."""
+    _fence()
+    counters[index] = value
+
+
+@jit
+def _ring_read(counters, index):
+    """``counters[index]``, before every memory access after it (acquire)."""
+    value = counters[index]
+    _fence()
+    return value

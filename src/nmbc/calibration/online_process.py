@@ -19,11 +19,12 @@ loop's process only
   (:meth:`nmbc.model.subject.Subject.from_dict`: validated again here), then handed to
   ``prepare`` in that thread, as the in-process calibrator does in its bookkeeping thread.
 
-The ring's ordering relies on the writer storing a row before it stores the write counter and
-on the reader loading the counter before the rows (numpy stores through a shared mapping are
-plain stores; x86's memory order keeps them in program order, which is where the real-time loop
-runs); the reader copies rows out before it advances its read counter, which the writer reads
-to know what it may overwrite.
+The ring's order: the writer stores a row before it publishes the write counter, the reader
+loads that counter before it copies the rows out, and it copies them out before it publishes
+its read counter, which the writer loads before it overwrites a row. The counters are
+published and loaded next to a full memory fence (``_ring_publish`` / ``_ring_read`` of
+:mod:`nmbc.calibration._kernels`), so the order holds on weakly ordered processors (ARM) as
+well as on x86, where plain stores would keep it anyway.
 
 Errors of :meth:`~OnlineCalibrator.start` in the child (bad settings, a fitted DOF without a
 torque column, a missing channel; all named) are raised again by :meth:`start` with their type
@@ -44,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from nmbc.calibration import _kernels
 from nmbc.calibration.online import (
     CandidateRecord,
     OnlineSettings,
@@ -87,6 +89,14 @@ class _Ring:
         self.rows, self.width = rows, width
         self.counters = np.ndarray((2,), dtype=np.int64, buffer=shm.buf, offset=0)
         self.data = np.ndarray((rows, width), dtype=np.float64, buffer=shm.buf, offset=16)
+
+    def publish(self, which: int, value: int) -> None:
+        """Store counter ``which`` after every store before it (the rows written or read)."""
+        _kernels._ring_publish(self.counters, which, value)
+
+    def load(self, which: int) -> int:
+        """Load counter ``which`` before every access after it."""
+        return int(_kernels._ring_read(self.counters, which))
 
     @staticmethod
     def nbytes(rows: int, width: int) -> int:
@@ -139,13 +149,13 @@ def _child_main(
 
     def drain() -> None:
         nonlocal failed
-        w = int(ring.counters[0])
-        r = int(ring.counters[1])
+        w = ring.load(0)
+        r = int(ring.counters[1])  # its own counter
         if w <= r:
             return
         idx = np.arange(r, w) % rows
         block = ring.data[idx].copy()  # copied out before the writer may reuse the rows
-        ring.counters[1] = w
+        ring.publish(1, w)
         for row in block:
             e = row[1 : 1 + n_e]
             a = row[1 + n_e : 1 + n_e + n_a]
@@ -495,7 +505,7 @@ class OnlineCalibratorProcess:
         ring = self._ring
         w = self._written
         if w - self._read >= ring.rows:  # full as last seen: look again at the reader's count
-            self._read = int(ring.counters[1])
+            self._read = ring.load(1)
             if w - self._read >= ring.rows:
                 self.dropped_ += 1
                 self._last_t = t
@@ -516,7 +526,7 @@ class OnlineCalibratorProcess:
             ) from None
         row[0] = t
         self._written = w + 1
-        ring.counters[0] = w + 1  # after the row: the child reads up to this count
+        ring.publish(0, w + 1)  # after the row: the child reads up to this count
         self._last_t = t
 
     def history_size(self, min_dt: float) -> int:
