@@ -62,9 +62,7 @@ _CAPS = re.compile(r"^[A-Z][A-Z0-9_]*$")
 # -- allow-lists (each entry: what, and whose branch removes it) ---------------------------------
 
 #: (importing module, private module of another package) pairs.
-KERNELS_ALLOWED: dict[tuple[str, str], str] = {
-    ("nmbc.virtual.experiment", "nmbc.control._kernels"): "runtime18: the demo through the runtime",
-}
+KERNELS_ALLOWED: dict[tuple[str, str], str] = {}
 
 #: (importing module, defining module) pairs that share integer layout constants.
 LAYOUT_ALLOWED: dict[tuple[str, str], str] = {}

@@ -8,7 +8,9 @@ and its actuator tick call these, on the records of :mod:`nmbc.control._kernels`
   ``assistance_reset(state)``: one side's assistance per tick (``AssistanceFault`` codes);
 * ``assistance_sides(params, state, biological, age, out)``: every side at once (Python path);
 * ``closed_loop_tick(...)``: the series elastic actuator's controller and plant, one tick;
-* ``CONTROLLER``, ``CONTROLLER_STATE``, ``PLANT``: the records that tick takes.
+* ``CONTROLLER``, ``CONTROLLER_STATE``, ``PLANT``: the records that tick takes;
+* ``simulate(...)``: a whole closed-loop run of the actuator over a command sequence (the
+  virtual demo).
 """
 
 from nmbc.control._kernels import CONTROLLER, CONTROLLER_STATE, PLANT, AssistanceFault
@@ -17,6 +19,7 @@ from nmbc.control._kernels import _assistance_sides as assistance_sides
 from nmbc.control._kernels import _assistance_step as assistance_step
 from nmbc.control._kernels import _assistance_trip as assistance_trip
 from nmbc.control._kernels import _closed_loop_tick as closed_loop_tick
+from nmbc.control._kernels import _simulate as simulate
 
 __all__ = [
     "CONTROLLER",
@@ -28,4 +31,5 @@ __all__ = [
     "assistance_step",
     "assistance_trip",
     "closed_loop_tick",
+    "simulate",
 ]

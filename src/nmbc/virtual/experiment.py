@@ -46,7 +46,7 @@ from nmbc.control import (
     SeaParams,
     load_control_config,
 )
-from nmbc.control import _kernels as ckern
+from nmbc.control import kernels as ckern
 from nmbc.control.controller import new_controller_state
 from nmbc.control.passivity import design_controller
 from nmbc.control.sea import discretize
@@ -183,7 +183,7 @@ class _Actuator:
 
     def run(self, reference: np.ndarray, joint_angle: np.ndarray) -> np.ndarray:
         d = self.disc
-        ckern._simulate(
+        ckern.simulate(
             self.cp, self.cs, self.pp, d.ad, d.bd, d.cbar, d.dbar, self.x, self.pending,
             reference, joint_angle, self.out,
         )  # fmt: skip
