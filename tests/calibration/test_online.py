@@ -241,7 +241,8 @@ def _check_swap_on_real_frames(transparent, calibrated, history: int) -> None:
     old history and floor with zero muscle state); and converging to the calibrated subject's
     stepper fed everything (how fast depends on the calibrated recursion: 1e-3 of the peak
     torque 1 s later is asserted, the figures are in docs/online-calibration.md)."""
-    from nmbc.model.emgdriven import EmgDrivenModel, ModelState, ModelStepper
+    from nmbc.model.emgdriven import EmgDrivenModel
+    from nmbc.model.stepper import ModelState, ModelStepper
 
     tr = _trial("walk36@40:46")
     a, b = EmgDrivenModel(transparent), EmgDrivenModel(calibrated)
@@ -307,7 +308,8 @@ def test_background_thread_with_a_pusher_thread(start_subject, ceinms_subject, i
     tr = _trial("walk36@0:14")
     s = OnlineSettings(min_cycles=4, calibration_window=10.0, recalibrate_after=1e3,
                        poll_interval=0.02)  # fmt: skip
-    from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
+    from nmbc.model.emgdriven import EmgDrivenModel
+    from nmbc.model.stepper import ModelStepper
 
     # (The running model has the candidate's options, as the transparent subject has.)
     running = ModelStepper(EmgDrivenModel(_halved(ceinms_subject)), min_dt=0.01,

@@ -13,7 +13,8 @@ from stub_geometry import leg_geometry
 from test_model_emgdriven import _lowerleg_model, subject, walking
 
 from nmbc.errors import ConfigError
-from nmbc.model.emgdriven import EmgDrivenModel, ModelState, ModelStepper
+from nmbc.model.emgdriven import EmgDrivenModel
+from nmbc.model.stepper import ModelState, ModelStepper
 from nmbc.model.subject import Subject
 from nmbc.muscle import MuscleTendonOptions
 

@@ -25,7 +25,7 @@ calibration itself: it
    its mean held-out R² beats the current subject's** there (and every DOF's R² is finite);
 4. hands an accepted subject to the owner (:meth:`~OnlineCalibrator.take_accepted`, a cheap
    non-blocking call the loop makes at a frame boundary; it then calls
-   :meth:`nmbc.model.emgdriven.ModelStepper.swap_subject`).
+   :meth:`nmbc.model.stepper.ModelStepper.swap_subject`).
 
 Each calibration starts from the current subject (``warm_start``, default) or from the
 starting one. Every candidate is recorded (:attr:`OnlineCalibrator.history_`).
@@ -111,7 +111,7 @@ class OnlineCalibrator:
         Called in the bookkeeping thread with each accepted subject; what it returns is what
         :meth:`take_accepted` hands out (``None``: the subject itself). A loop passes
         ``lambda s: stepper.prepare_swap(EmgDrivenModel(s, geometry=...))`` so that its tick
-        only copies the parameters (:meth:`~nmbc.model.emgdriven.ModelStepper.swap_subject`).
+        only copies the parameters (:meth:`~nmbc.model.stepper.ModelStepper.swap_subject`).
 
     Attributes
     ----------
@@ -120,7 +120,7 @@ class OnlineCalibrator:
         settings calibration applies (activation mode, EMG floor;
         :meth:`~nmbc.calibration.calibrator.Calibrator.model_subject`), which is what the loop
         must run in transparent mode for candidates to swap in
-        (:meth:`~nmbc.model.emgdriven.ModelStepper.swap_subject` keeps the model's options).
+        (:meth:`~nmbc.model.stepper.ModelStepper.swap_subject` keeps the model's options).
     start_subject_
         The starting subject with calibration's model settings (what transparent mode runs).
     history_

@@ -1,14 +1,14 @@
 """The confidence band frame by frame: every member of an ensemble subject stepped together.
 
 :class:`EnsembleStepper` is the streaming counterpart of :func:`nmbc.model.band.estimate_band`:
-one :class:`~nmbc.model.emgdriven.ModelStepper` per member (the geometry loaded once and
+one :class:`~nmbc.model.stepper.ModelStepper` per member (the geometry loaded once and
 shared), and per frame the members' mean and the band of :mod:`nmbc.model.band` (parameter
 spread and the stored out-of-bag model error, in quadrature). The per-bin residual quantiles
 are interpolated to the band's level once, here.
 
 A frame is ONE compiled call (:func:`nmbc.model._kernels._ensemble_frame`): the members' packed
 buffers lie back to back in one float and one int array (each member's stepper keeps working
-on its slice, :meth:`~nmbc.model.emgdriven.ModelStepper.move_buffers`; members differ in
+on its slice, :meth:`~nmbc.model.stepper.ModelStepper.move_buffers`; members differ in
 history length when their delays differ), located by a :data:`~nmbc.model._kernels.
 MEMBER_SLICE` table; the pose is evaluated once for every member; the mean and the band are
 computed in the same call. :meth:`EnsembleStepper.step_each` is the same frame member by member
@@ -68,12 +68,13 @@ class EnsembleStepper:
     level
         Central interval of the band, in (0, 1).
     min_dt
-        As :class:`~nmbc.model.emgdriven.ModelStepper`.
+        As :class:`~nmbc.model.stepper.ModelStepper`.
     """
 
     def __init__(self, subject: Any, level: float = DEFAULT_LEVEL, min_dt: float = 5e-4) -> None:
         from nmbc.model import _kernels as mk
-        from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
+        from nmbc.model.emgdriven import EmgDrivenModel
+        from nmbc.model.stepper import ModelStepper
 
         self.level = check_level(level)
         self._z = _z(self.level)
@@ -150,7 +151,7 @@ class EnsembleStepper:
 
     @property
     def steppers(self) -> list[Any]:
-        """Every member's :class:`~nmbc.model.emgdriven.ModelStepper` (their packed state lives
+        """Every member's :class:`~nmbc.model.stepper.ModelStepper` (their packed state lives
         in this stepper's shared arrays; their committed times are brought up to date here,
         not at every compiled frame)."""
         if self._kernel is not None:
@@ -191,7 +192,7 @@ class EnsembleStepper:
     def step(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> BandFrame:
         """Advance every member one frame (committed) and return the mean and the band.
 
-        Arguments as :meth:`nmbc.model.emgdriven.ModelStepper.step`. A member whose torque is
+        Arguments as :meth:`nmbc.model.stepper.ModelStepper.step`. A member whose torque is
         not finite makes the mean and the band not finite (the runtime's safety monitor treats
         a non-finite estimate as a fault): no member is silently dropped.
         """

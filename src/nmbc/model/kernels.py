@@ -3,7 +3,7 @@
 Other packages never import :mod:`nmbc.model._kernels`; the runtime's compiled command loop
 calls ``frame`` (one committed or tentative frame of the whole model: geometry at the pose,
 then the muscles) on the buffers of
-:meth:`nmbc.model.emgdriven.ModelStepper.compiled_parts` (layout in :mod:`nmbc.model._layout`).
+:meth:`nmbc.model.stepper.ModelStepper.compiled_parts` (layout in :mod:`nmbc.model._layout`).
 """
 
 from nmbc.model._kernels import _frame as frame

@@ -7,7 +7,7 @@ bookkeeping nor its Dask client takes the loop's GIL. This module is what the lo
 
 - :class:`OnlineModel`, the :class:`~nmbc.runtime.protocols.TorqueModel`: the transparent-mode
   stepper of the calibrator's starting subject. Before each frame it takes an accepted candidate
-  and swaps it in at that frame boundary (:meth:`~nmbc.model.emgdriven.ModelStepper.
+  and swaps it in at that frame boundary (:meth:`~nmbc.model.stepper.ModelStepper.
   swap_subject`: a copy into its buffers). The swap changes the estimate by design, and the
   muscle states restart there (the stepper's state-carry rule), so the estimate settles over
   about half a second (< 1 % of the peak after 0.5 s on walk36): for ``settle_s`` after a swap
@@ -49,7 +49,7 @@ class OnlineModel:
     Parameters
     ----------
     stepper
-        A :class:`~nmbc.model.emgdriven.ModelStepper` of the calibrator's ``start_subject_``,
+        A :class:`~nmbc.model.stepper.ModelStepper` of the calibrator's ``start_subject_``,
         built with the calibrator's ``history_size``.
     calibrator
         The started :class:`~nmbc.calibration.online.OnlineCalibrator` (or an object with its
@@ -211,7 +211,8 @@ def build_online_calibration(
     from nmbc.calibration.online import OnlineSettings
     from nmbc.calibration.online_process import OnlineCalibratorProcess
     from nmbc.errors import ConfigError
-    from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
+    from nmbc.model.emgdriven import EmgDrivenModel
+    from nmbc.model.stepper import ModelStepper
     from nmbc.runtime.loop_config import AuxInput
 
     base = EmgDrivenModel(subject)

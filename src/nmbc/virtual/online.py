@@ -214,7 +214,8 @@ def run_online_subject(
     from nmbc.calibration import CalibrationSettings
     from nmbc.calibration.online import OnlineCalibrator, OnlineSettings
     from nmbc.io.sto import Table, write_table
-    from nmbc.model.emgdriven import EmgDrivenModel, ModelStepper
+    from nmbc.model.emgdriven import EmgDrivenModel
+    from nmbc.model.stepper import ModelStepper
     from nmbc.model.subject import save_subject
     from nmbc.runtime import SafetyConfig
     from nmbc.runtime.online import OnlineModel
