@@ -46,6 +46,7 @@ def _warm(budget: int) -> str:
     from nmbc.calibration import CalibrationSettings, Calibrator
     from nmbc.calibration.calibrator import with_budget
     from nmbc.io.trial import load_trial
+    from nmbc.model.emgdriven import EmgDrivenModel
 
     with tempfile.TemporaryDirectory() as tmp:
         s = starting_subject(Path(tmp), "elastic")
@@ -57,8 +58,29 @@ def _warm(budget: int) -> str:
 
             sub = Subject.from_dict(raw, s.path)
             st = with_budget(CalibrationSettings(dofs=["ankle_angle_r"]), budget)
-            Calibrator(st).fit(sub, trials)
+            res = Calibrator(st).fit(sub, trials)
+            # The estimate's kernels too (a member estimates its full trials at its end).
+            EmgDrivenModel(res.subject).estimate(trials[0])
     return f"warm (pid {os.getpid()})"
+
+
+def _profile(ens, wall: float) -> None:
+    """Where the members' time went, per member and per worker."""
+    print("  member  worker  task s  set-up s  fit s (CPU)  anneal s  estimates s  threads")
+    busy: dict[str, float] = {}
+    for i, t in enumerate(ens.member_timing):
+        o_sec = ens.member_seconds[i]
+        w = ens.extra.get("workers", [None] * ens.n_members)[i] or "?"
+        busy[w] = busy.get(w, 0.0) + o_sec
+        print(f"  {i:6d}  {w[-5:]:>6}  {o_sec:6.2f}  {t['setup_s']:8.3f}  {t['fit_s']:5.2f} "
+              f"({t['fit_cpu_s']:4.2f})  {t['anneal_s']:8.2f}  {t['estimate_s']:11.3f}  "
+              f"{t['threads']:7d}")  # fmt: skip
+    for w, b in busy.items():
+        print(f"  worker …{w[-5:]}: busy {b:.2f} s of {wall:.2f} s wall (idle {wall - b:.2f} s)")
+    x = ens.extra
+    print(f"  client: {x['client_before_s']:.2f} s before the tasks (resampling), "
+          f"{x['tasks_s']:.2f} s tasks, {x['client_after_s']:.2f} s after (band residuals, "
+          f"subject)")  # fmt: skip
 
 
 def main() -> int:
@@ -92,6 +114,13 @@ def main() -> int:
         t = time.perf_counter()
         _warm(30)
         print(f"  JIT warm-up here: {time.perf_counter() - t:.1f} s")
+        from nmbc.calibration.ensemble import cycle_blocks
+
+        t = time.perf_counter()
+        cycle_blocks(trials[0], "ankle_angle_r")
+        print(f"  first gait segmentation here (imports scipy.signal; like the JIT, once per "
+              f"process; `nmbc calibrate --ensemble` does it while its cluster starts): "
+              f"{time.perf_counter() - t:.2f} s")  # fmt: skip
 
         cores = os.cpu_count() or 1
         numba.set_num_threads(cores)
@@ -113,6 +142,7 @@ def main() -> int:
                                                     numba_threads=info.numba_threads)  # fmt: skip
             t_ens = time.perf_counter() - t
             c_ens = sum(client.run(_cpu).values()) - w0
+        _profile(ens, t_ens)
         lo, hi = min(ens.member_seconds), max(ens.member_seconds)
         print(f"  ensemble of {args.members} on 2 workers: {t_ens:.1f} s wall, {c_ens:.1f} s "
               f"CPU on the workers; members {lo:.1f}–{hi:.1f} s each; retried: "

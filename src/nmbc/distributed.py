@@ -17,6 +17,25 @@ runs that task again on another worker, once (the local cluster's scheduler allo
 task, ``distributed.scheduler.allowed-failures = 1``); :class:`TaskOutcome` says it was
 retried. A task that raises an nmbc error is not retried (the same input fails the same way):
 its outcome carries the message. No home-made pool: every task goes through the Dask client.
+
+Scheduling
+----------
+Tasks start in order of :attr:`Task.priority` (then of submission): a caller that knows its
+longest task puts it first, so that the workers finish together. :func:`run_tasks` keeps as
+many tasks in flight as the workers have threads and submits the next one when one ends, so
+the next task goes to the worker that is free (Dask would otherwise place every task on a
+worker when it is submitted, from its guess of their durations, and a worker could be left
+idle while another has a queue).
+
+Cores left idle at the end
+--------------------------
+When the workers share one machine's cores (the local cluster; ``shared_cores`` of
+:func:`run_tasks`) and fewer tasks remain than workers, the idle workers' cores go to the
+tasks still running: the client tells every worker how many numba threads a task may use now
+(``cores // tasks left``), and a long task takes them between steps by calling
+:func:`adopt_threads` (an ensemble member does, after each step-length adjustment of its
+annealing). nmbc's kernels give the same numbers on any number of threads (their sums run in
+a fixed order), so this changes run times only.
 """
 
 from __future__ import annotations
@@ -25,12 +44,14 @@ import contextlib
 import logging
 import os
 import re
+import threading
 import time
 import traceback
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import urlsplit
 
 from nmbc.errors import ConfigError, MissingExtraError, NmbcError
 
@@ -40,7 +61,9 @@ __all__ = [
     "ClusterInfo",
     "Task",
     "TaskOutcome",
+    "adopt_threads",
     "dask_client",
+    "local_cores",
     "raise_failed",
     "run_tasks",
     "submit_task",
@@ -59,6 +82,13 @@ DEFAULT_CONNECT_TIMEOUT_S = 10.0
 ALLOWED_FAILURES = 1
 
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|ucx)://[^\s/:]+:\d{1,5}/?$")
+
+#: On a worker: numba threads a task of each run (by its tag) may use now (set by the client
+#: through :func:`_allow_threads` when workers fall idle; read by :func:`adopt_threads`).
+_ALLOWED: dict[str, int] = {}
+
+#: The run tag and thread count of the task running in this (worker) thread.
+_CURRENT = threading.local()
 
 
 def _require() -> Any:
@@ -85,12 +115,16 @@ class ClusterInfo:
         Workers when the client connected.
     numba_threads
         Numba threads each task uses.
+    shared_cores
+        Cores the workers share (a local cluster: this machine's), ``None`` for a remote one
+        (:func:`run_tasks` gives idle workers' cores to the tasks still running).
     """
 
     kind: str
     address: str
     n_workers: int
     numba_threads: int
+    shared_cores: int | None = None
 
     def describe(self) -> str:
         """One line for reports."""
@@ -207,7 +241,8 @@ def _local(distributed: Any, dask: Any, workers: int | None, numba_threads: int 
     try:
         client = distributed.Client(cluster, set_as_default=False)
         try:
-            yield client, ClusterInfo("local", cluster.scheduler_address, n_workers, threads)
+            yield client, ClusterInfo("local", cluster.scheduler_address, n_workers, threads,
+                                      cores)  # fmt: skip
         finally:
             client.close()
     finally:
@@ -219,13 +254,15 @@ class Task:
     """One unit of work: ``fn(*args, **kwargs)`` on some worker.
 
     ``fn`` must be importable on the workers (a module-level function of nmbc) and its
-    arguments picklable; the return value comes back to the client.
+    arguments picklable (or :class:`distributed.Future` of data scattered to the workers); the
+    return value comes back to the client. Tasks of higher ``priority`` start first.
     """
 
     label: str
     fn: Callable[..., Any]
     args: tuple[Any, ...] = ()
     kwargs: dict[str, Any] = field(default_factory=dict)
+    priority: int = 0
 
 
 @dataclass(frozen=True)
@@ -253,6 +290,9 @@ class TaskOutcome:
         Its run time on the worker, s.
     details
         The traceback of an unexpected exception.
+    threads
+        Numba threads it ran on at its end (more than it started with when it took the cores
+        of idle workers, :func:`adopt_threads`).
     """
 
     label: str
@@ -265,16 +305,52 @@ class TaskOutcome:
     worker: str | None = None
     seconds: float = 0.0
     details: str = ""
+    threads: int = 1
 
 
-def _execute(fn: Callable[..., Any], args: tuple, kwargs: dict, numba_threads: int) -> dict:
+def _set_numba_threads(k: int) -> int:
+    """Numba threads of this thread: ``k``, within numba's pool; returns what was set."""
+    with contextlib.suppress(Exception):  # numba missing, or its pool smaller than asked
+        import numba
+
+        k = max(1, min(int(k), numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(k)
+        return k
+    return 1
+
+
+def _allow_threads(tag: str, k: int) -> None:
+    """On a worker (``client.run``): tasks of run ``tag`` may use ``k`` numba threads now."""
+    _ALLOWED[tag] = int(k)
+
+
+def adopt_threads() -> int:
+    """In a task of :func:`run_tasks`: take the numba threads the client allows now.
+
+    Call it between steps of a long task (not inside a kernel). It raises this thread's numba
+    threads when workers on the same machine have fallen idle (module docstring, "Cores left
+    idle at the end"), never lowers them; outside a task it does nothing. Returns the threads
+    in use.
+    """
+    tag = getattr(_CURRENT, "tag", None)
+    now = int(getattr(_CURRENT, "threads", 1))
+    if tag is None:
+        return now
+    allowed = _ALLOWED.get(tag, now)
+    if allowed > now:
+        now = _set_numba_threads(allowed)
+        _CURRENT.threads = now
+    return now
+
+
+def _execute(
+    fn: Callable[..., Any], args: tuple, kwargs: dict, numba_threads: int, tag: str | None = None
+) -> dict:
     """Run a task on a worker; errors come back as data (an exception object need not
     unpickle on the client, and an nmbc error must not be retried)."""
     t0 = time.perf_counter()
-    with contextlib.suppress(Exception):  # numba's pool may be smaller than asked
-        import numba
-
-        numba.set_num_threads(max(1, min(numba_threads, numba.config.NUMBA_NUM_THREADS)))
+    _CURRENT.tag = tag
+    _CURRENT.threads = _set_numba_threads(numba_threads)
     worker = None
     with contextlib.suppress(Exception):
         from distributed import get_worker
@@ -300,8 +376,10 @@ def _execute(fn: Callable[..., Any], args: tuple, kwargs: dict, numba_threads: i
     finally:
         nmbc_log.removeHandler(handler)
         nmbc_log.propagate = old_propagate
+        threads = int(getattr(_CURRENT, "threads", 1))
+        _CURRENT.tag = None
     return {"ok": True, "value": value, "worker": worker, "seconds": time.perf_counter() - t0,
-            "warnings": handler.messages}  # fmt: skip
+            "warnings": handler.messages, "threads": threads}  # fmt: skip
 
 
 class _Collect(logging.Handler):
@@ -316,17 +394,23 @@ class _Collect(logging.Handler):
             self.messages.append((record.name, record.getMessage()))
 
 
-def _lost_keys(client: Any) -> set[str]:
-    """Keys of tasks that were running on a worker that died (scheduler events)."""
+def _lost_keys(client: Any, workers: Sequence[str]) -> set[str]:
+    """Keys of tasks that were running on a worker that died (scheduler events).
+
+    Read from each worker's own topic (``workers``: every address seen), not from ``"all"``:
+    distributed 2026.11 logs a ``replicate`` event holding worker objects there after any
+    ``scatter(broadcast=True)`` or ``replicate``, and the scheduler then cannot send that
+    topic at all."""
     out: set[str] = set()
-    with contextlib.suppress(Exception):
-        for _, msg in client.get_events("all"):
-            if (
-                isinstance(msg, dict)
-                and msg.get("action") == "remove-worker"
-                and not msg.get("expected", False)
-            ):
-                out.update(str(k) for k in msg.get("processing-tasks", ()))
+    for w in workers:
+        with contextlib.suppress(Exception):
+            for _, msg in client.get_events(w):
+                if (
+                    isinstance(msg, dict)
+                    and msg.get("action") == "remove-worker"
+                    and not msg.get("expected", False)
+                ):
+                    out.update(str(k) for k in msg.get("processing-tasks", ()))
     return out
 
 
@@ -335,6 +419,8 @@ def run_tasks(
     tasks: Sequence[Task],
     numba_threads: int = 1,
     on_done: Callable[[int, TaskOutcome], None] | None = None,
+    shared_cores: int | None = None,
+    more: Callable[[], Sequence[Task]] | None = None,
 ) -> list[TaskOutcome]:
     """Submit ``tasks`` to ``client`` and wait for all of them.
 
@@ -343,12 +429,21 @@ def run_tasks(
     client
         A :class:`distributed.Client` (:func:`dask_client`).
     tasks
-        The work.
+        The work (higher :attr:`Task.priority` first).
     numba_threads
         Numba threads each task may use on its worker.
     on_done
         Called as each task finishes (in completion order) with its index and outcome: the
         progress bars follow the futures through it.
+    shared_cores
+        Cores the workers share (they run on this machine: :func:`local_cores`); ``None``:
+        they do not. When fewer tasks remain than worker threads, the remaining tasks may use
+        ``shared_cores // remaining`` numba threads (module docstring; tasks that call
+        :func:`adopt_threads` take them).
+    more
+        Called once the first of ``tasks`` are submitted; the tasks it returns join the queue
+        (work the client prepares while the first tasks run). Their outcomes follow those of
+        ``tasks``.
 
     Returns
     -------
@@ -358,32 +453,70 @@ def run_tasks(
     """
     distributed = _require()
     tag = uuid.uuid4().hex[:8]
-    futures = []
+    tasks = list(tasks)
+    futures: dict[int, Any] = {}
     index: dict[str, int] = {}
-    for i, t in enumerate(tasks):
-        key = f"nmbc-{_slug(t.label)}-{tag}-{i}"
-        fut = client.submit(_execute, t.fn, t.args, t.kwargs, numba_threads, key=key, pure=False)
-        futures.append(fut)
-        index[fut.key] = i
+    queue: list[int] = []  # not yet submitted, in the order they start
+    done = distributed.as_completed(loop=client.loop)
+    seen_workers: set[str] = set()
+
+    def worker_threads() -> int:
+        with contextlib.suppress(Exception):
+            threads_of = client.nthreads()
+            seen_workers.update(threads_of)
+            return int(sum(threads_of.values()))
+        return 0
+
+    slots = worker_threads()
+
+    def fill() -> None:
+        # As many tasks in flight as the workers have threads (all of them while there are
+        # no workers yet): the rest wait here, in order, and go to the first worker free.
+        while queue and (slots <= 0 or len(futures) < slots):
+            i = queue.pop(0)
+            t = tasks[i]
+            fut = client.submit(_execute, t.fn, t.args, t.kwargs, numba_threads, tag,
+                                key=f"nmbc-{_slug(t.label)}-{tag}-{i}", pure=False,
+                                priority=t.priority)  # fmt: skip
+            futures[i] = fut
+            index[fut.key] = i
+            done.add(fut)
+
+    def enqueue(first: int) -> None:
+        queue.extend(range(first, len(tasks)))
+        queue.sort(key=lambda i: (-tasks[i].priority, i))
+        fill()
+
+    enqueue(0)
+    if more is not None:
+        try:
+            extra = list(more())
+        except BaseException:
+            client.cancel(list(futures.values()))
+            raise
+        n0 = len(tasks)
+        tasks += extra
+        enqueue(n0)
+    allowed = numba_threads
     results: list[TaskOutcome | None] = [None] * len(tasks)
-    pending: dict[int, dict] = {}
     seen: set[tuple[str, str]] = set()
-    for fut in distributed.as_completed(futures, loop=client.loop):
+    for fut in done:
         i = index[fut.key]
+        key = fut.key
         if fut.status == "finished":
             raw = fut.result()
-            pending[i] = raw
         else:
             exc = fut.exception()
             name = type(exc).__name__
             text = str(exc).strip().splitlines()[0] if str(exc).strip() else name
             if name == "KilledWorker":
                 text = f"workers died {ALLOWED_FAILURES + 1} times while running it (last: {text})"
-            pending[i] = {"ok": False, "error": text, "type": name, "exit_code": 1,
-                          "lost": True}  # fmt: skip
+            raw = {"ok": False, "error": text, "type": name, "exit_code": 1, "lost": True}
         fut.release()  # the result lives here now: a worker that dies later loses nothing
-        lost = _lost_keys(client)
-        raw = pending.pop(i)
+        del futures[i]
+        slots = worker_threads()
+        fill()
+        lost = _lost_keys(client, sorted(seen_workers))
         out = TaskOutcome(
             label=tasks[i].label,
             ok=bool(raw["ok"]),
@@ -391,12 +524,21 @@ def run_tasks(
             error=raw.get("error"),
             error_type=raw.get("type"),
             exit_code=int(raw.get("exit_code", 0)),
-            retried=futures[i].key in lost or bool(raw.get("lost")),
+            retried=key in lost or bool(raw.get("lost")),
             worker=raw.get("worker"),
             seconds=float(raw.get("seconds", 0.0)),
             details=raw.get("details", ""),
+            threads=int(raw.get("threads", numba_threads)),
         )
         results[i] = out
+        left = sum(r is None for r in results)
+        if shared_cores is not None and not queue and 0 < left < slots:
+            # Idle workers' cores to the tasks still running (they share the machine).
+            k = max(numba_threads, int(shared_cores) // left)
+            if k > allowed:
+                allowed = k
+                with contextlib.suppress(Exception):
+                    client.run(_allow_threads, tag, k, on_error="ignore")
         for name, text in raw.get("warnings", ()):
             if (name, text) not in seen:  # the same warning from every member: once
                 seen.add((name, text))
@@ -405,7 +547,33 @@ def run_tasks(
             log.warning("task %s was running on a worker that died; it ran again", out.label)
         if on_done is not None:
             on_done(i, out)
+    if allowed > numba_threads:
+        with contextlib.suppress(Exception):
+            client.run(_forget_threads, tag, on_error="ignore")
     return [r for r in results if r is not None]
+
+
+def _forget_threads(tag: str) -> None:
+    """On a worker (``client.run``): drop what :func:`_allow_threads` set for run ``tag``."""
+    _ALLOWED.pop(tag, None)
+
+
+def local_cores(client: Any) -> int | None:
+    """Cores of this machine if every worker of ``client`` runs on it (loopback or this
+    host's addresses), else ``None`` (they may be elsewhere: their cores are not shared)."""
+    import socket
+
+    here = {"127.0.0.1", "localhost", "::1"}
+    with contextlib.suppress(Exception):
+        here.add(socket.gethostbyname(socket.gethostname()))
+    try:
+        addresses = list(client.nthreads())
+    except Exception:
+        return None
+    hosts = {urlsplit(a).hostname or "" for a in addresses}
+    if not hosts or not hosts <= here:
+        return None
+    return os.cpu_count() or 1
 
 
 def submit_task(client: Any, task: Task, numba_threads: int = 1) -> Any:

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -203,6 +204,14 @@ def _masked(trial: Any, keep: np.ndarray) -> Any:
     return replace(trial, torques=Signals(tq.names, values, tq.source))
 
 
+def _adopt_threads(_progress: Any) -> None:
+    """Annealing callback of a member: take the cores of workers that fell idle
+    (:func:`nmbc.distributed.adopt_threads`; the numbers do not depend on the threads)."""
+    from nmbc.distributed import adopt_threads
+
+    adopt_threads()
+
+
 def _fit_member(
     settings: Any,
     geometry: Any,
@@ -211,12 +220,18 @@ def _fit_member(
     keeps: list[np.ndarray | None],
     dofs: Sequence[str],
 ) -> dict[str, Any]:
-    """One member, on a worker: calibrate, then estimate every full training trial."""
+    """One member, on a worker: calibrate, then estimate every full training trial.
+
+    Returns the result, the member's torques on the full trials and where its time went
+    (``timing``: wall and CPU seconds of the set-up, the fit, of which the annealing, and the
+    estimates; the numba threads it ended on)."""
     from nmbc.calibration.calibrator import Calibrator
+    from nmbc.distributed import adopt_threads
     from nmbc.model.emgdriven import EmgDrivenModel
 
+    w0, c0 = time.perf_counter(), time.thread_time()
     fitted = [t if k is None else _masked(t, k) for t, k in zip(trials, keeps, strict=True)]
-    calibrator = Calibrator(settings, geometry=geometry)
+    calibrator = Calibrator(settings, geometry=geometry, callback=_adopt_threads)
     segments = None
     if any(k is not None for k in keeps):
         options = calibrator.model_subject(subject).options()
@@ -225,13 +240,22 @@ def _fit_member(
             else kept_segments(k, lead_in_frames(options, 1.0 / float(np.median(np.diff(t.time)))))
             for t, k in zip(trials, keeps, strict=True)
         ]  # fmt: skip
+    w1, c1 = time.perf_counter(), time.thread_time()
     result = calibrator.fit(subject, fitted, segments)
+    w2, c2 = time.perf_counter(), time.thread_time()
     model = EmgDrivenModel(result.subject, geometry=geometry)
     torques = []
     for t in trials:
         est = model.estimate(t)
         torques.append(np.column_stack([est.torques[d] for d in dofs]))
-    return {"result": result, "torques": torques}
+    w3, c3 = time.perf_counter(), time.thread_time()
+    timing = {
+        "setup_s": w1 - w0, "setup_cpu_s": c1 - c0,
+        "fit_s": w2 - w1, "fit_cpu_s": c2 - c1, "anneal_s": result.anneal_time_s,
+        "estimate_s": w3 - w2, "estimate_cpu_s": c3 - c2,
+        "evaluations": result.n_evaluations, "threads": adopt_threads(),
+    }  # fmt: skip
+    return {"result": result, "torques": torques, "timing": timing}
 
 
 @dataclass(frozen=True)
@@ -258,6 +282,11 @@ class EnsembleResult:
         Whole ensemble, s.
     cluster
         Where it ran (:meth:`nmbc.distributed.ClusterInfo.describe`).
+    member_seconds
+        Each member's run time on its worker, s.
+    member_timing
+        Each member's time split on its worker (``_fit_member``: set-up, fit, annealing,
+        estimates, wall and CPU s; the numba threads it ended on).
     coverage_training
         Per DOF: the band's coverage of the training residuals it was built from (check).
     """
@@ -273,6 +302,7 @@ class EnsembleResult:
     cluster: str
     member_seconds: tuple[float, ...] = ()
     residual_source: str = ""
+    member_timing: tuple[dict[str, Any], ...] = ()
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -295,6 +325,7 @@ class EnsembleResult:
             ),
             "wall_time_s": self.wall_time_s,
             "member_seconds": list(self.member_seconds),
+            "member_timing": [dict(t) for t in self.member_timing],
             "cluster": self.cluster,
             "residual_source": self.residual_source,
             "objectives": [m.objective for m in self.members],
@@ -401,46 +432,77 @@ def fit_ensemble(
         for t in loaded:
             if d not in t.torques:
                 raise ConfigError(f"trial '{t.name}' has no inverse-dynamics torque for DOF '{d}'")
-    blocks, block_info = [], []
-    for t in loaded:
-        b, how = cycle_blocks(t, dofs[0])
-        blocks.append(b)
-        block_info.append({"trial": t.name, "blocks": int(b.max()) + 1, "method": how})
-    keeps: list[list[np.ndarray | None]] = []
-    kept_blocks: list[tuple[list[int] | None, ...]] = []
-    for i, seed in enumerate(seeds):
-        if i == 0:
-            keeps.append([None] * len(loaded))
-            kept_blocks.append(tuple([None] * len(loaded)))
-            continue
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
-        ks, kb = [], []
-        for b in blocks:
-            chosen = _half(int(b.max()) + 1, rng)
-            ks.append(np.isin(b, chosen))
-            kb.append([int(c) for c in chosen])
-        keeps.append(ks)
-        kept_blocks.append(tuple(kb))
-    tasks = [
-        dd.Task(
-            f"member {i}",
-            _fit_member,
-            (replace(s, random_state=seed), calibrator.geometry, full, loaded, keeps[i], dofs),
-        )
-        for i, seed in enumerate(seeds)
-    ]
+    drawn: dict[str, Any] = {}
 
+    def resample() -> None:
+        # The members' halves of the gait cycles. The first gait segmentation in a process
+        # imports scipy.signal (0.5–1.5 s here): it runs in a thread while the cluster starts
+        # and member 0 (which needs none) is submitted.
+        blocks, block_info = [], []
+        for t in loaded:
+            b, how = cycle_blocks(t, dofs[0])
+            blocks.append(b)
+            block_info.append({"trial": t.name, "blocks": int(b.max()) + 1, "method": how})
+        keeps: list[list[np.ndarray | None]] = [[None] * len(loaded)]
+        kept_blocks: list[tuple[list[int] | None, ...]] = [tuple([None] * len(loaded))]
+        for seed in seeds[1:]:
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
+            ks, kb = [], []
+            for b in blocks:
+                chosen = _half(int(b.max()) + 1, rng)
+                ks.append(np.isin(b, chosen))
+                kb.append([int(c) for c in chosen])
+            keeps.append(ks)
+            kept_blocks.append(tuple(kb))
+        drawn.update(block_info=block_info, keeps=keeps, kept_blocks=kept_blocks)
+
+    def run(c: Any, threads: int, cores: int | None) -> list[Any]:
+        # What every member reads (the trials, the subject, the geometry) goes to every
+        # worker once, instead of inside every task (broadcast: on one worker only, the
+        # scheduler would keep the tasks where the data are). Member 0 (every frame: the
+        # longest) starts first, before the others are drawn.
+        shared = c.scatter([loaded, full, calibrator.geometry], broadcast=True, hash=False)
+
+        def task(i: int, keep: list[np.ndarray | None]) -> Any:
+            st = replace(s, random_state=seeds[i])
+            args = (st, shared[2], shared[1], shared[0], keep, dofs)
+            return dd.Task(f"member {i}", _fit_member, args, priority=1 if i == 0 else 0)
+
+        def others() -> list[Any]:
+            drawing.join()
+            if "error" in drawn:
+                raise drawn["error"]
+            return [task(i, drawn["keeps"][i]) for i in range(1, n)]
+
+        try:
+            return dd.run_tasks(c, [task(0, [None] * len(loaded))], numba_threads=threads,
+                                on_done=on_member, shared_cores=cores, more=others)  # fmt: skip
+        finally:
+            for f in shared:
+                f.release()
+
+    def draw() -> None:
+        try:
+            resample()
+        except BaseException as exc:  # raised where the members are submitted
+            drawn["error"] = exc
+
+    # Drawn beside the cluster's start (a new local cluster) or member 0's submission.
+    drawing = threading.Thread(target=draw, name="nmbc-ensemble-resample", daemon=True)
+    drawing.start()
+    t_tasks = time.perf_counter()
     if client is not None:
         threads = numba_threads or 1
-        outcomes = dd.run_tasks(client, tasks, numba_threads=threads, on_done=on_member)
+        outcomes = run(client, threads, dd.local_cores(client))
         where = f"{_describe_client(client)}, {threads} numba thread(s) per task"
     else:
         kw = {} if connect_timeout is None else {"connect_timeout": connect_timeout}
         with dd.dask_client(scheduler, workers, numba_threads=numba_threads, **kw) as (c, info):
-            outcomes = dd.run_tasks(c, tasks, numba_threads=info.numba_threads,
-                                    on_done=on_member)  # fmt: skip
+            outcomes = run(c, info.numba_threads, info.shared_cores)
             where = info.describe()
+    t_done = time.perf_counter()
     dd.raise_failed(outcomes, "ensemble")
+    keeps, kept_blocks, block_info = drawn["keeps"], drawn["kept_blocks"], drawn["block_info"]
     results = [o.value["result"] for o in outcomes]
     member_torques = [o.value["torques"] for o in outcomes]  # [member][trial] (n, d)
     # The band's model-error component: out-of-bag residuals of members 1..N-1 (in-sample
@@ -482,6 +544,15 @@ def fit_ensemble(
         cluster=where,
         member_seconds=tuple(o.seconds for o in outcomes),
         residual_source=source,
+        member_timing=tuple(o.value.get("timing", {}) for o in outcomes),
+        extra={
+            "workers": [o.worker for o in outcomes],
+            # Client side: resampling before the tasks, the band's residuals and the subject
+            # after; the tasks (a cluster's start included when this made it), s.
+            "client_before_s": t_tasks - t0,
+            "tasks_s": t_done - t_tasks,
+            "client_after_s": time.perf_counter() - t_done,
+        },
     )
 
 
