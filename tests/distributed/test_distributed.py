@@ -83,3 +83,98 @@ def test_each_task_comes_back_with_its_value_or_its_error(dask_client) -> None:
     assert e.value.exit_code == 2
     with pytest.raises(RuntimeError, match="ensemble bug: TypeError"):
         raise_failed([out[2]], "ensemble")
+
+
+def test_the_first_task_by_priority_starts_first_and_the_rest_go_to_the_free_worker(
+    dask_client,
+) -> None:
+    # A long task listed last but with the highest priority, and short ones: the long one
+    # starts at once, and every short one runs on the other worker (each is submitted when a
+    # worker is free, so none waits behind the long one).
+    tasks = [Task(f"short {i}", time.sleep, (0.3,)) for i in range(4)]
+    tasks.append(Task("long", time.sleep, (2.5,), priority=1))
+    started = []
+    out = run_tasks(dask_client, tasks, on_done=lambda i, o: started.append(i))
+    assert all(o.ok for o in out)
+    assert started[-1] == 4  # the long one ends last
+    long_worker = out[4].worker
+    assert all(o.worker != long_worker for o in out[:4]), [o.worker for o in out]
+
+
+def test_more_tasks_join_the_queue_after_the_first(dask_client) -> None:
+    calls = []
+
+    def more():
+        calls.append("more")
+        return [Task("third", math.sqrt, (9.0,))]
+
+    out = run_tasks(dask_client, [Task("a", math.sqrt, (1.0,)), Task("b", math.sqrt, (4.0,))],
+                    more=more)  # fmt: skip
+    assert calls == ["more"]
+    assert [o.label for o in out] == ["a", "b", "third"]
+    assert [o.value for o in out] == [1.0, 2.0, 3.0]
+
+
+def test_a_task_takes_the_threads_the_client_allows() -> None:
+    # On a worker, a task adopts more numba threads once the client allows them (idle
+    # workers' cores); never fewer, and nothing outside a task.
+    numba = pytest.importorskip("numba")
+    from nmbc import distributed as dd
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread here")
+    assert dd.adopt_threads() >= 1  # outside a task: unchanged
+
+    def task() -> tuple[int, int, int]:
+        before = numba.get_num_threads()
+        dd._allow_threads("run-x", 2)
+        now = dd.adopt_threads()
+        return before, now, numba.get_num_threads()
+
+    try:
+        raw = dd._execute(task, (), {}, 1, "run-x")
+    finally:
+        dd._forget_threads("run-x")
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    assert raw["ok"] and raw["value"] == (1, 2, 2) and raw["threads"] == 2
+
+
+def test_the_cluster_shares_this_machines_cores(dask_client) -> None:
+    import os
+
+    from nmbc.distributed import local_cores
+
+    assert local_cores(dask_client) == os.cpu_count()
+
+
+@pytest.mark.slow
+def test_a_killed_worker_is_reported_after_a_broadcast_scatter(dask_client) -> None:
+    # distributed 2026.11 logs scatter(broadcast=True) as an event the scheduler cannot send
+    # on its "all" topic; the task lost with the killed worker must still say it was retried.
+    import os
+    import signal
+    import threading
+
+    shared = dask_client.scatter([list(range(1000))], broadcast=True, hash=False)
+    box: dict = {}
+    t = threading.Thread(
+        target=lambda: box.update(out=run_tasks(dask_client, [Task("nap", time.sleep, (4.0,))])),
+        daemon=True,
+    )
+    t.start()
+    killed = None
+    deadline = time.monotonic() + 60
+    while killed is None and time.monotonic() < deadline and t.is_alive():
+        for worker, keys in dask_client.processing().items():
+            if any(str(k).startswith("nmbc-nap-") for k in keys):
+                time.sleep(0.5)
+                pid = dask_client.run(os.getpid, workers=[worker])[worker]
+                os.kill(pid, signal.SIGKILL)
+                killed = worker
+                break
+        time.sleep(0.05)
+    t.join(timeout=120)
+    shared[0].release()
+    assert killed is not None, "the task was never seen running"
+    (out,) = box["out"]
+    assert out.ok and out.retried and out.worker != killed

@@ -106,3 +106,15 @@ def test_the_band_covers_held_out_frames(ensemble) -> None:
     sc0 = band_scores(narrow, {"ankle_angle_r": test.torques["ankle_angle_r"]})["ankle_angle_r"]
     assert sc0["coverage"] < sc["coverage"] - 0.3
     assert sc0["band_width_nm"] < sc["band_width_nm"]
+
+
+def test_each_member_reports_where_its_time_went(ensemble) -> None:
+    _, res = ensemble
+    assert len(res.member_timing) == N
+    for i, t in enumerate(res.member_timing):
+        # The fit is the calibration (its annealing inside it); the task is all of it.
+        assert 0 < t["anneal_s"] <= t["fit_s"] <= res.member_seconds[i]
+        assert t["evaluations"] == res.members[i].n_evaluations
+        assert t["threads"] >= 1 and t["estimate_s"] > 0
+    assert all(w.startswith("tcp://127.0.0.1:") for w in res.extra["workers"])
+    assert res.extra["tasks_s"] > 0
