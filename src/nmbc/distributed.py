@@ -226,7 +226,13 @@ def _local(distributed: Any, dask: Any, workers: int | None, numba_threads: int 
     cores = os.cpu_count() or 1
     n_workers = workers or cores
     threads = numba_threads or max(1, cores // n_workers)
-    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+    config = {
+        "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+        # The workers' statistical profiler samples every thread's stack every 10 ms for a
+        # dashboard this cluster does not serve: 1 % of a core per worker, for nothing.
+        "distributed.worker.profile.enabled": False,
+    }
+    with dask.config.set(config):
         cluster = distributed.LocalCluster(
             n_workers=n_workers,
             threads_per_worker=1,
