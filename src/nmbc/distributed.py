@@ -33,9 +33,9 @@ When the workers share one machine's cores (the local cluster; ``shared_cores`` 
 :func:`run_tasks`) and fewer tasks remain than workers, the idle workers' cores go to the
 tasks still running: the client tells every worker how many numba threads a task may use now
 (``cores // tasks left``), and a long task takes them between steps by calling
-:func:`adopt_threads` (an ensemble member does, after each step-length adjustment of its
-annealing). nmbc's kernels give the same numbers on any number of threads (their sums run in
-a fixed order), so this changes run times only.
+:func:`nmbc.distributed_threads.adopt_threads` (an ensemble member does, after each
+step-length adjustment of its annealing). nmbc's kernels give the same numbers on any number
+of threads (their sums run in a fixed order), so this changes run times only.
 """
 
 from __future__ import annotations
@@ -44,15 +44,21 @@ import contextlib
 import logging
 import os
 import re
-import threading
 import time
 import traceback
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import urlsplit
 
+from nmbc.distributed_threads import (
+    adopt_threads,
+    allow_threads,
+    begin_task,
+    end_task,
+    forget_threads,
+    local_cores,
+)
 from nmbc.errors import ConfigError, MissingExtraError, NmbcError
 
 __all__ = [
@@ -82,13 +88,6 @@ DEFAULT_CONNECT_TIMEOUT_S = 10.0
 ALLOWED_FAILURES = 1
 
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|ucx)://[^\s/:]+:\d{1,5}/?$")
-
-#: On a worker: numba threads a task of each run (by its tag) may use now (set by the client
-#: through :func:`_allow_threads` when workers fall idle; read by :func:`adopt_threads`).
-_ALLOWED: dict[str, int] = {}
-
-#: The run tag and thread count of the task running in this (worker) thread.
-_CURRENT = threading.local()
 
 
 def _require() -> Any:
@@ -298,7 +297,7 @@ class TaskOutcome:
         The traceback of an unexpected exception.
     threads
         Numba threads it ran on at its end (more than it started with when it took the cores
-        of idle workers, :func:`adopt_threads`).
+        of idle workers, :func:`~nmbc.distributed_threads.adopt_threads`).
     """
 
     label: str
@@ -314,49 +313,13 @@ class TaskOutcome:
     threads: int = 1
 
 
-def _set_numba_threads(k: int) -> int:
-    """Numba threads of this thread: ``k``, within numba's pool; returns what was set."""
-    with contextlib.suppress(Exception):  # numba missing, or its pool smaller than asked
-        import numba
-
-        k = max(1, min(int(k), numba.config.NUMBA_NUM_THREADS))
-        numba.set_num_threads(k)
-        return k
-    return 1
-
-
-def _allow_threads(tag: str, k: int) -> None:
-    """On a worker (``client.run``): tasks of run ``tag`` may use ``k`` numba threads now."""
-    _ALLOWED[tag] = int(k)
-
-
-def adopt_threads() -> int:
-    """In a task of :func:`run_tasks`: take the numba threads the client allows now.
-
-    Call it between steps of a long task (not inside a kernel). It raises this thread's numba
-    threads when workers on the same machine have fallen idle (module docstring, "Cores left
-    idle at the end"), never lowers them; outside a task it does nothing. Returns the threads
-    in use.
-    """
-    tag = getattr(_CURRENT, "tag", None)
-    now = int(getattr(_CURRENT, "threads", 1))
-    if tag is None:
-        return now
-    allowed = _ALLOWED.get(tag, now)
-    if allowed > now:
-        now = _set_numba_threads(allowed)
-        _CURRENT.threads = now
-    return now
-
-
 def _execute(
     fn: Callable[..., Any], args: tuple, kwargs: dict, numba_threads: int, tag: str | None = None
 ) -> dict:
     """Run a task on a worker; errors come back as data (an exception object need not
     unpickle on the client, and an nmbc error must not be retried)."""
     t0 = time.perf_counter()
-    _CURRENT.tag = tag
-    _CURRENT.threads = _set_numba_threads(numba_threads)
+    begin_task(tag, numba_threads)
     worker = None
     with contextlib.suppress(Exception):
         from distributed import get_worker
@@ -382,8 +345,7 @@ def _execute(
     finally:
         nmbc_log.removeHandler(handler)
         nmbc_log.propagate = old_propagate
-        threads = int(getattr(_CURRENT, "threads", 1))
-        _CURRENT.tag = None
+        threads = end_task()
     return {"ok": True, "value": value, "worker": worker, "seconds": time.perf_counter() - t0,
             "warnings": handler.messages, "threads": threads}  # fmt: skip
 
@@ -442,10 +404,11 @@ def run_tasks(
         Called as each task finishes (in completion order) with its index and outcome: the
         progress bars follow the futures through it.
     shared_cores
-        Cores the workers share (they run on this machine: :func:`local_cores`); ``None``:
-        they do not. When fewer tasks remain than worker threads, the remaining tasks may use
-        ``shared_cores // remaining`` numba threads (module docstring; tasks that call
-        :func:`adopt_threads` take them).
+        Cores the workers share (they run on this machine:
+        :func:`~nmbc.distributed_threads.local_cores`); ``None``: they do not. When fewer
+        tasks remain than worker threads, the remaining tasks may use ``shared_cores //
+        remaining`` numba threads (module docstring; tasks that call
+        :func:`~nmbc.distributed_threads.adopt_threads` take them).
     more
         Called once the first of ``tasks`` are submitted; the tasks it returns join the queue
         (work the client prepares while the first tasks run). Their outcomes follow those of
@@ -544,7 +507,7 @@ def run_tasks(
             if k > allowed:
                 allowed = k
                 with contextlib.suppress(Exception):
-                    client.run(_allow_threads, tag, k, on_error="ignore")
+                    client.run(allow_threads, tag, k, on_error="ignore")
         for name, text in raw.get("warnings", ()):
             if (name, text) not in seen:  # the same warning from every member: once
                 seen.add((name, text))
@@ -555,31 +518,8 @@ def run_tasks(
             on_done(i, out)
     if allowed > numba_threads:
         with contextlib.suppress(Exception):
-            client.run(_forget_threads, tag, on_error="ignore")
+            client.run(forget_threads, tag, on_error="ignore")
     return [r for r in results if r is not None]
-
-
-def _forget_threads(tag: str) -> None:
-    """On a worker (``client.run``): drop what :func:`_allow_threads` set for run ``tag``."""
-    _ALLOWED.pop(tag, None)
-
-
-def local_cores(client: Any) -> int | None:
-    """Cores of this machine if every worker of ``client`` runs on it (loopback or this
-    host's addresses), else ``None`` (they may be elsewhere: their cores are not shared)."""
-    import socket
-
-    here = {"127.0.0.1", "localhost", "::1"}
-    with contextlib.suppress(Exception):
-        here.add(socket.gethostbyname(socket.gethostname()))
-    try:
-        addresses = list(client.nthreads())
-    except Exception:
-        return None
-    hosts = {urlsplit(a).hostname or "" for a in addresses}
-    if not hosts or not hosts <= here:
-        return None
-    return os.cpu_count() or 1
 
 
 def submit_task(client: Any, task: Task, numba_threads: int = 1) -> Any:

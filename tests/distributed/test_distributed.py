@@ -120,6 +120,7 @@ def test_a_task_takes_the_threads_the_client_allows() -> None:
     # workers' cores); never fewer, and nothing outside a task.
     numba = pytest.importorskip("numba")
     from nmbc import distributed as dd
+    from nmbc import distributed_threads as dt
 
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has a single thread here")
@@ -127,14 +128,14 @@ def test_a_task_takes_the_threads_the_client_allows() -> None:
 
     def task() -> tuple[int, int, int]:
         before = numba.get_num_threads()
-        dd._allow_threads("run-x", 2)
+        dt.allow_threads("run-x", 2)
         now = dd.adopt_threads()
         return before, now, numba.get_num_threads()
 
     try:
         raw = dd._execute(task, (), {}, 1, "run-x")
     finally:
-        dd._forget_threads("run-x")
+        dt.forget_threads("run-x")
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     assert raw["ok"] and raw["value"] == (1, 2, 2) and raw["threads"] == 2
 

@@ -206,7 +206,7 @@ def _masked(trial: Any, keep: np.ndarray) -> Any:
 
 def _adopt_threads(_progress: Any) -> None:
     """Annealing callback of a member: take the cores of workers that fell idle
-    (:func:`nmbc.distributed.adopt_threads`; the numbers do not depend on the threads)."""
+    (:func:`nmbc.distributed_threads.adopt_threads`; the numbers do not depend on the threads)."""
     from nmbc.distributed import adopt_threads
 
     adopt_threads()
