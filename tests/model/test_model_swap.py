@@ -170,3 +170,33 @@ def test_prepared_swap_is_the_same_swap() -> None:
     other = EmgDrivenModel(Subject.from_dict(raw), geometry=geo, options=opts).stepper(min_dt=0.01)
     with pytest.raises(ConfigError, match="DOF-muscle map"):
         one.swap_subject(other)
+
+
+@pytest.mark.parametrize("options", OPTIONS, ids=IDS)
+def test_a_warm_frame_changes_nothing_and_leaves_a_frame_boundary(options) -> None:
+    """``warm`` (the loop's warm-up before each deadline) computes a frame and forgets it: a
+    stepper warmed before every frame (on other inputs) gives the unwarmed stepper's torques bit
+    for bit, a swap right after a warm frame is allowed, and a pending ``try_step`` survives."""
+    geo = leg_geometry()
+    a = EmgDrivenModel(subject(), geometry=geo, options=options)
+    trial = walking(n=200)
+    plain, warmed = a.stepper(min_dt=0.01), a.stepper(min_dt=0.01)
+    q = trial.angles.select(plain.coordinate_names)
+    emg = trial.emg.values
+    dts = np.diff(trial.time, prepend=trial.time[0] - 0.01)
+    ref = _run(plain, emg, q, dts, 0, trial.n_frames)
+    got = []
+    for i in range(trial.n_frames):
+        warmed.warm(emg[(i + 37) % trial.n_frames], q[(i + 11) % trial.n_frames], 0.01)
+        got.append(warmed.step(emg[i], q[i], dts[i]))
+    np.testing.assert_array_equal(np.array(got), ref)
+    new = EmgDrivenModel(recalibrated(subject()), geometry=geo, options=options)
+    warmed.warm(emg[0], q[0], 0.01)
+    warmed.swap_subject(new)  # at a frame boundary: no ConfigError
+    plain.swap_subject(new)
+    warmed.try_step(emg[5], q[5], 0.01)
+    warmed.warm(emg[9], q[9], 0.01)  # must not replace the frame waiting for its commit
+    warmed.commit()
+    plain.try_step(emg[5], q[5], 0.01)
+    plain.commit()
+    np.testing.assert_array_equal(warmed.step(emg[6], q[6], 0.01), plain.step(emg[6], q[6], 0.01))

@@ -178,3 +178,41 @@ def test_calibrate_online_needs_a_torque_stream():
     s = Session("s.toml", online={"calibration_budget": 10}, names=names)
     with pytest.raises(ConfigError, match="--calibrate-online needs --torque-stream"):
         s.check()
+
+
+def test_the_loop_warms_the_online_model_before_each_deadline() -> None:
+    """The online calibration's model wrapper is warmed like a plain stepper (the loop's
+    warm-up finds its ``warm``): without it its step ran cold, at twice the plain model's time.
+    The warm frame leaves nothing for the calibrator and the stepper at a frame boundary."""
+    from nmbc.runtime.online import OnlineModel
+    from nmbc.runtime.warmup import WarmUp
+    from nmbc.virtual.person import generic_subject
+
+    class Calibrator:
+        pushed = 0
+
+        def push(self, *args):
+            Calibrator.pushed += 1
+
+        def take_accepted(self):
+            return None
+
+        def status(self):
+            return type("S", (), {"may_assist": False})()
+
+    from nmbc.model.emgdriven import EmgDrivenModel
+
+    stepper = EmgDrivenModel(generic_subject()).stepper()
+    model = OnlineModel(stepper, Calibrator(), 40.0)
+    exc = np.full(len(stepper.channel_names), 0.2)
+    ang = np.zeros(len(stepper.coordinate_names))
+    guard = type("G", (), {"command": np.zeros(2), "limit": 40.0, "rate_limit": 1e3})()
+    warm = WarmUp((), (), model, (exc, ang, 0.01), guard)
+    assert warm.model is not None
+    before = stepper.state
+    warm.model()
+    after = stepper.state
+    assert Calibrator.pushed == 0 and stepper._pending is None
+    for f in ("muscles", "history_u", "history_t", "emg_floor"):
+        np.testing.assert_array_equal(getattr(after, f), getattr(before, f))
+    assert after.time == before.time

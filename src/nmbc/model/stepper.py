@@ -381,6 +381,17 @@ class ModelStepper:
         n_bad = self._run(excitations, angles, dt, False)
         return self.last(n_bad)
 
+    def warm(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> None:
+        """Compute a frame and forget it, so that the next frame finds the code and the data
+        in the caches (the real-time loop's warm-up before a deadline,
+        :mod:`nmbc.runtime.warmup`): the committed state, the next :meth:`step` and a swap
+        are as if it had not run. Does nothing while a :meth:`try_step` waits for its
+        :meth:`commit` (its tentative frame is kept)."""
+        if self._pending is not None:
+            return
+        self._run(excitations, angles, dt, False)
+        self._pending = None
+
     def commit(self) -> None:
         """Commit the frame computed by the last :meth:`try_step`."""
         if self._pending is None:

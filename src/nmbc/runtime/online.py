@@ -132,6 +132,11 @@ class OnlineModel:
             self._frames.popleft()
             self.calibrator.push(t, exc, ang, self._torque_at(t))
 
+    def warm(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> None:
+        """The stepper's :meth:`~nmbc.model.stepper.ModelStepper.warm` (the loop's warm-up
+        before a deadline: a frame computed and forgotten; nothing kept for the calibrator)."""
+        self.stepper.warm(excitations, angles, dt)
+
     def step(self, excitations: np.ndarray, angles: np.ndarray, dt: float) -> np.ndarray:
         """Swap in an accepted candidate (at this frame boundary), step, keep the frame for the
         calibrator (handed on when its torque sample comes, or here once it is late)."""

@@ -4,8 +4,11 @@ After a sleep of most of a millisecond the shared VM has lost the loop's code an
 caches and TLB: the first call of a 0.6 µs function then took 20-30 µs, the second 1.6 µs
 (``docs/runtime.md``, *Timing*). So the loop wakes ``LoopConfig.warm_up_s`` before each tick,
 calls each stage's ``warm_up()`` (sources, sinks, recorder streams, the assistance and the
-simulated actuator have one; the model is warmed by ``try_step``, a frame computed and not
-committed), and spins to the deadline. A warm-up that raises is dropped and logged once: it must
+simulated actuator have one; the model is warmed by its ``warm``, a frame computed and
+forgotten, or else by ``try_step``, a frame computed and not committed), and spins to the
+deadline. A model wrapper without either is not warmed: the online calibration's model had
+none, and its step took 42-53 µs at p50 in the loop against 20-24 µs for the same stepper
+warmed (``benchmarks/RESULTS.md``). A warm-up that raises is dropped and logged once: it must
 never stop the loop.
 """
 
@@ -41,7 +44,8 @@ class WarmUp:
         Objects of the command part (assistance, actuator, command outlets, their recorder
         streams).
     model
-        The model; warmed with ``try_step(excitations, angles, dt)`` if it has one.
+        The model; warmed with ``warm(excitations, angles, dt)``, or else
+        ``try_step(excitations, angles, dt)``, if it has one.
     model_inputs
         The arrays the model is given (its excitations and angles), and its step in s.
     guard
@@ -64,13 +68,16 @@ class WarmUp:
                 if callable(f):
                     into.append(f)
         self.model: Callable[[], None] | None = None
-        try_step = getattr(model, "try_step", None)
-        if callable(try_step):
+        # A frame computed and forgotten (warm), or computed and not committed (try_step).
+        warm = getattr(model, "warm", None)
+        if not callable(warm):
+            warm = getattr(model, "try_step", None)
+        if callable(warm):
             exc, ang, dt = model_inputs
             dt = 0.01 if dt != dt else dt
 
             def model_warm_up() -> None:
-                try_step(exc, ang, dt)
+                warm(exc, ang, dt)
 
             self.model = model_warm_up
             self.inputs.append(model_warm_up)
