@@ -70,7 +70,7 @@ import numpy as np
 from nmbc.calibration import _kernels as ck
 from nmbc.calibration.objective_frames import frame_weights, global_segments
 from nmbc.calibration.objective_settings import HeelStrikeRule, ObjectiveSettings, TrialFit
-from nmbc.calibration.parameters import CalibrationCoordinate
+from nmbc.calibration.parameters import KINDS, MODEL_KINDS, CalibrationCoordinate
 from nmbc.errors import ConfigError, DataError
 from nmbc.model.emgdriven import EmgDrivenModel, PreparedTrial
 from nmbc.model.metrics import r_squared, rmse
@@ -92,24 +92,15 @@ __all__ = [
 ]
 
 #: The muscle parameters calibration can change (names of the packed parameter matrix,
-#: :func:`nmbc.muscle.mtu.parameter_row`).
-PARAMETER_KINDS = (
-    "shape_factor",
-    "strength",
-    "optimal_fiber_length",
-    "tendon_slack_length",
-    "c1",
-    "c2",
-    "delay",
-    "tendon_strain_at_fmax",
-)
+#: :func:`nmbc.muscle.mtu.parameter_row`): the calibrated kinds that are not model-wide.
+PARAMETER_KINDS = tuple(k for k in KINDS if k not in MODEL_KINDS)
 
 #: Kinds that change a muscle's activation (the others reuse the committed activations).
 ACTIVATION_KINDS = ("shape_factor", "c1", "c2", "delay")
 
 #: Model-wide settings calibration can change (names of the kernels' settings array,
 #: :func:`nmbc.muscle.mtu.setting`).
-SETTING_KINDS = ("max_contraction_velocity",)
+SETTING_KINDS = MODEL_KINDS
 
 
 class TorqueObjective:

@@ -1239,9 +1239,7 @@ def _optimal_fiber_length(prm):
 def _activations(time, u, P, mode, out):
     """Activation of every muscle; ``u`` and ``out`` are ``(n_muscles, n_frames)``."""
     for m in range(u.shape[0]):
-        _activation_trajectory(
-            time, u[m], P[P_SHAPE, m], P[P_C1, m], P[P_C2, m], P[P_DELAY, m], mode, out[m]
-        )
+        _unit_activation(time, u[m], P, m, mode, out[m])
 
 
 # ----------------------------------------------------------------------------------------------
